@@ -1,0 +1,55 @@
+# Two commands for a newcomer: `make demo` and `make test`. Everything else is optional.
+PY311   ?= python3.11
+VENV    := .venv
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+BPYDIR   = $(shell $(PY) -c "import bpy,os;print(os.path.dirname(bpy.__file__))" 2>/dev/null)
+EXT_CLI  = $(BPYDIR)/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+DATA    ?= ../shared/data
+OUT     ?= demo_out
+# Wheels bundled into the extension zip (see blender_manifest.toml).
+WHEEL_PKGS := scipy==1.16.3 OpenEXR==3.4.4 pyserial==3.5
+WHEEL_PLATFORMS := "manylinux_2_28_x86_64 manylinux_2_17_x86_64 manylinux2014_x86_64" "win_amd64" "macosx_14_0_arm64 macosx_11_0_arm64"
+
+.PHONY: venv test demo package validate bench-import bench-acls check-real clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt requirements-dev.txt
+	@test -x $(PY) || $(PY311) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
+	@touch $(STAMP)
+
+test: $(STAMP)
+	@$(PY) -m pytest -q tests; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo 'make test: pytest collected no tests' >&2; fi; exit $$rc
+
+demo: $(STAMP)
+	$(PY) -m ist_addon synth --preset demo --out $(OUT)/capture
+	$(PY) -m ist_addon inspect $(OUT)/capture --plot $(OUT)/coverage.png
+
+wheels/.stamp: Makefile blender_manifest.toml
+	@mkdir -p wheels
+	for plats in $(WHEEL_PLATFORMS); do \
+	  args=""; for p in $$plats; do args="$$args --platform $$p"; done; \
+	  $(PY) -m pip download -q --disable-pip-version-check --only-binary=:all: --no-deps \
+	    --python-version 3.11 --implementation cp $$args -d wheels $(WHEEL_PKGS) || exit 1; \
+	done
+	@touch $@
+
+package: $(STAMP) wheels/.stamp
+	@mkdir -p dist
+	$(PY) $(EXT_CLI) build --source-dir . --output-dir dist
+	$(PY) $(EXT_CLI) validate dist/*.zip
+
+bench-import: $(STAMP)
+	$(PY) bench/bench_import.py
+
+bench-acls: $(STAMP)
+	$(PY) bench/bench_acls.py
+
+check-real: $(STAMP)
+	$(PY) tools/check_real.py --data $(DATA)
+
+clean:
+	rm -rf dist wheels $(OUT) .pytest_cache

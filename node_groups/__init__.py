@@ -1,0 +1,1 @@
+"""Shader node construction from a shade tree (pure construction, no solving)."""
