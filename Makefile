@@ -3,7 +3,7 @@ PY311   ?= python3.11
 VENV    := .venv
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
-BPYDIR   = $(shell $(PY) -c "import bpy,os;print(os.path.dirname(bpy.__file__))" 2>/dev/null)
+BPYDIR   = $(shell $(PY) -c "import sysconfig;print(sysconfig.get_paths()['platlib'] + '/bpy')" 2>/dev/null)
 EXT_CLI  = $(BPYDIR)/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 DATA    ?= ../shared/data
 OUT     ?= demo_out
@@ -20,7 +20,7 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
 	@touch $(STAMP)
 
-test: $(STAMP)
+test: $(STAMP) package
 	@$(PY) -m pytest -q tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo 'make test: pytest collected no tests' >&2; fi; exit $$rc
 
@@ -38,9 +38,9 @@ wheels/.stamp: Makefile blender_manifest.toml
 	@touch $@
 
 package: $(STAMP) wheels/.stamp
-	@mkdir -p dist
-	$(PY) $(EXT_CLI) build --source-dir . --output-dir dist
-	$(PY) $(EXT_CLI) validate dist/*.zip
+	@rm -rf dist && mkdir -p dist
+	$(PY) $(EXT_CLI) build --source-dir . --output-dir dist --split-platforms
+	for z in dist/*.zip; do $(PY) $(EXT_CLI) validate $$z || exit 1; done
 
 bench-import: $(STAMP)
 	$(PY) bench/bench_import.py
