@@ -1,0 +1,281 @@
+"""Image reading and writing. Every image goes through OpenImageIO; EXR writing uses OpenEXR.
+
+Reading returns float32 RGB plus a per-channel `valid` mask: for integer formats a
+channel at the maximum code value (255, 65535, ...) is saturated and marked invalid.
+Gray is replicated to RGB and alpha is ignored. No colour conversion happens here
+(OpenImageIO's colour-space tag is ignored; see srgb_to_linear).
+"""
+
+import contextlib
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ISTError
+
+# Integer base types -> numpy dtype; value = maximum code value.
+_INT_TYPES = {
+    "uint8": (np.uint8, 255),
+    "uint16": (np.uint16, 65535),
+    "uint": (np.uint32, 4294967295),
+    "int8": (np.int8, 127),
+    "int16": (np.int16, 32767),
+    "int": (np.int32, 2147483647),
+}
+
+
+class ImageReadError(ISTError):
+    """An image cannot be read. `problem` is the text without the file name."""
+
+    def __init__(self, file, problem):
+        self.file, self.problem = str(file), problem
+        super().__init__(f"{self.file}: {problem}")
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    width: int
+    height: int
+    nchannels: int
+    channelnames: tuple
+    format: str           # OIIO type name: 'uint8', 'uint16', 'half', 'float', ...
+    alpha_channel: int    # -1 when none
+
+    @property
+    def is_integer(self):
+        return self.format in _INT_TYPES
+
+    @property
+    def max_code(self):
+        """Maximum code value of an integer format, None for float formats."""
+        return _INT_TYPES[self.format][1] if self.is_integer else None
+
+
+@dataclass
+class ImageData:
+    rgb: np.ndarray       # (H, W, 3) float32: integer codes / max_code, or raw floats
+    valid: np.ndarray     # (H, W, 3) bool: False where an integer channel is saturated
+    header: ImageHeader
+    raw_max: float        # largest raw code (integer) or value (float) in the colour channels
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence C libraries (libpng, OpenEXR) that print to fd 2; OIIO's error text is kept."""
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
+def _oiio():
+    import OpenImageIO as oiio
+    return oiio
+
+
+def _first_line(text):
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    return lines[0] if lines else "unknown error"
+
+
+def _open(path):
+    oiio = _oiio()
+    path = Path(path)
+    if not path.exists():
+        raise ImageReadError(path, "image file not found")
+    if not path.is_file():
+        raise ImageReadError(path, "not a regular file")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ImageReadError(path, f"cannot read image ({_first_line(oiio.geterror())})")
+    return inp
+
+
+def _header(spec):
+    return ImageHeader(
+        width=spec.width,
+        height=spec.height,
+        nchannels=spec.nchannels,
+        channelnames=tuple(spec.channelnames),
+        format=str(spec.format),
+        alpha_channel=spec.alpha_channel,
+    )
+
+
+def read_header(path):
+    """Open an image and return its ImageHeader without reading pixels."""
+    with _quiet_stderr():
+        inp = _open(path)
+        try:
+            spec = inp.spec()
+            if spec.depth > 1:
+                raise ImageReadError(path, "volume images are not supported")
+            return _header(spec)
+        finally:
+            inp.close()
+
+
+def _color_channels(h):
+    """Indices of the R, G, B channels (or the single gray channel), alpha excluded."""
+    names = [n.split(".")[-1].upper() for n in h.channelnames]
+    alpha = {i for i, n in enumerate(names) if n in ("A", "ALPHA")}
+    if h.alpha_channel >= 0:
+        alpha.add(h.alpha_channel)
+    if all(c in names for c in "RGB"):
+        return [names.index(c) for c in "RGB"]
+    color = [i for i in range(h.nchannels) if i not in alpha]
+    if not color:
+        return None
+    return [color[0]] * 3 if len(color) < 3 else color[:3]
+
+
+def read_pixels(path, expect_size=None):
+    """Read one image as ImageData. expect_size=(width, height) is checked before reading."""
+    oiio = _oiio()
+    with _quiet_stderr():
+        inp = _open(path)
+        try:
+            spec = inp.spec()
+            h = _header(spec)
+            if expect_size is not None and (h.width, h.height) != tuple(expect_size):
+                raise ImageReadError(
+                    path, f"image is {h.width}x{h.height}, expected {expect_size[0]}x{expect_size[1]}")
+            chans = _color_channels(h)
+            if chans is None:
+                raise ImageReadError(path, "image has no colour channel (alpha only)")
+            # Integer images are read at their native type so saturation stays exact.
+            fmt = h.format if h.is_integer else "float"
+            pix = inp.read_image(0, 0, 0, h.nchannels, fmt)
+            if pix is None or inp.has_error:
+                raise ImageReadError(
+                    path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror())})")
+        finally:
+            inp.close()
+    pix = np.asarray(pix).reshape(h.height, h.width, h.nchannels)[..., chans]
+    if h.is_integer:
+        maxc = h.max_code
+        valid = pix < maxc
+        raw_max = float(pix.max()) if pix.size else 0.0
+        rgb = pix.astype(np.float32)
+        rgb *= np.float32(1.0 / maxc)
+        if pix.dtype.kind == "i":
+            valid &= pix >= 0
+    else:
+        rgb = np.ascontiguousarray(pix, dtype=np.float32)
+        valid = np.ones(rgb.shape, dtype=bool)
+        finite = rgb[np.isfinite(rgb)]
+        raw_max = float(finite.max()) if finite.size else 0.0
+    return ImageData(rgb=rgb, valid=valid, header=h, raw_max=raw_max)
+
+
+def check_linear(path, rgb):
+    """Refuse NaN, infinite or negative values in a float image (with a count)."""
+    bad_nan = int(np.count_nonzero(~np.isfinite(rgb)))
+    if bad_nan:
+        raise ImageReadError(path, f"{bad_nan} pixel value(s) are NaN or infinite")
+    bad_neg = int(np.count_nonzero(rgb < 0))
+    if bad_neg:
+        raise ImageReadError(path, f"{bad_neg} pixel value(s) are negative")
+
+
+def srgb_to_linear(v):
+    """Exact IEC 61966-2-1 sRGB decoding of values in [0, 1] (float32 in, float32 out)."""
+    v = np.asarray(v, dtype=np.float32)
+    lo = v / np.float32(12.92)
+    hi = np.power((np.maximum(v, 0.04045) + np.float32(0.055)) / np.float32(1.055), np.float32(2.4))
+    return np.where(v <= 0.04045, lo, hi).astype(np.float32)
+
+
+def linear_to_srgb(v):
+    """Inverse of srgb_to_linear (for writing 8-bit previews and test fixtures)."""
+    v = np.asarray(v, dtype=np.float64)
+    lo = v * 12.92
+    hi = 1.055 * np.power(np.maximum(v, 0.0031308), 1 / 2.4) - 0.055
+    return np.where(v <= 0.0031308, lo, hi)
+
+
+@contextlib.contextmanager
+def _atomic_target(path):
+    """Yield a temporary path beside `path`; on success it replaces `path`, else is removed."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ISTError(f"{path}: folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.stem}.", suffix=path.suffix or ".tmp")
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_exr(path, array):
+    """Write float32 RGB (H,W,3) or single-channel (H,W) / (H,W,1) EXR atomically (OpenEXR)."""
+    import OpenEXR
+    a = np.asarray(array, dtype=np.float32)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    if a.ndim == 2:
+        channels = {"Y": np.ascontiguousarray(a)}
+    elif a.ndim == 3 and a.shape[2] == 3:
+        channels = {"RGB": np.ascontiguousarray(a)}
+    else:
+        raise ValueError(f"write_exr: expected (H,W), (H,W,1) or (H,W,3), got {a.shape}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with _atomic_target(path) as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(tmp)
+
+
+def write_png(path, array, bits=8):
+    """Write a PNG atomically through OpenImageIO.
+
+    Float input is taken as code values in [0, 1] (clipped, no transfer curve applied);
+    uint8 / uint16 input is written as is. Gray (H,W), RGB or RGBA.
+    """
+    oiio = _oiio()
+    a = np.asarray(array)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4):
+        raise ValueError(f"write_png: expected (H,W) or (H,W,C<=4), got {a.shape}")
+    if a.dtype == np.uint8:
+        fmt = "uint8"
+    elif a.dtype == np.uint16:
+        fmt = "uint16"
+    else:
+        if bits not in (8, 16):
+            raise ValueError("write_png: bits must be 8 or 16")
+        maxc = 255 if bits == 8 else 65535
+        a = np.rint(np.clip(a.astype(np.float64), 0.0, 1.0) * maxc)
+        a = a.astype(np.uint8 if bits == 8 else np.uint16)
+        fmt = "uint8" if bits == 8 else "uint16"
+    h, w, c = a.shape
+    with _atomic_target(path) as tmp:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ISTError(f"{path}: cannot create PNG writer ({_first_line(oiio.geterror())})")
+        spec = oiio.ImageSpec(w, h, c, fmt)
+        ok = out.open(tmp, spec) and out.write_image(np.ascontiguousarray(a))
+        err = out.geterror()
+        out.close()
+        if not ok:
+            raise ISTError(f"{path}: cannot write PNG ({_first_line(err)})")
