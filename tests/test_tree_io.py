@@ -1,0 +1,133 @@
+"""The .ist folder round trip, its validation, and the leaf evaluator."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from ist_addon.errors import ISTError
+from ist_addon.evaluate import eval_leaf, eval_svbrdf, hsv_to_rgb, rgb_to_hsv
+from ist_addon.istfile import load_tree, save_tree
+from ist_addon.tree import Basis, Leaf, ShadeTree, Term
+
+
+def make_tree(rng, H=6, W=5, K=2):
+    th = np.linspace(0, np.pi / 2, 9)
+    td = np.linspace(0, np.pi / 2, 7)
+    pd = (np.arange(4) + 0.5) * np.pi / 4
+    bases = []
+    for t in range(K):
+        spec = Leaf(("theta_h",), (th,), np.exp(-th / 0.2)[:, None] * (t + 1), role="s_theta_h")
+        g = Leaf(("theta_d", "phi_d"), (td, pd), rng.uniform(0.1, 1, (7, 4, 3)), role="g_d")
+        diff = Leaf(("theta_d",), (td,), rng.uniform(0.1, 0.5, (7, 3)), space="hsv", role="s_theta_d")
+        tab = Leaf(("theta_h", "theta_d", "phi_d"), (th, td, pd), rng.uniform(0, 1, (9, 7, 4, 3)),
+                   role="tabular")
+        bases.append(Basis([Term([spec, g], "specular"), Term([diff], "diffuse")], tabular=tab))
+    w = rng.uniform(0, 1, (K, H, W, 1)).astype(np.float32)
+    n = rng.normal(size=(H, W, 3)) * 0.1 + [0, 0, 1]
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return ShadeTree(weights=w, bases=bases, level="1d", mask=np.ones((H, W), bool),
+                     normals=n.astype(np.float32), size_m=(0.1, 0.1),
+                     options={"terms": K}, provenance={"capture_hash": "abc"},
+                     errors={"tabular": 0.01})
+
+
+def test_round_trip_keeps_every_leaf(tmp_path):
+    tree = make_tree(np.random.default_rng(0))
+    out = save_tree(tree, tmp_path / "t.ist")
+    assert (out / "weights" / "00.exr").is_file() and (out / "weights" / "01.exr").is_file()
+    back = load_tree(out)
+    assert back.level == "1d" and back.n_terms == 2 and back.options == {"terms": 2}
+    np.testing.assert_array_equal(back.weights, tree.weights)
+    np.testing.assert_allclose(back.normals, tree.normals, atol=1e-7)
+    for b0, b1 in zip(tree.bases, back.bases):
+        np.testing.assert_allclose(b1.tabular.values, b0.tabular.values, rtol=1e-6)
+        for t0, t1 in zip(b0.terms, b1.terms):
+            assert t0.kind == t1.kind
+            for l0, l1 in zip(t0.leaves, t1.leaves):
+                assert l0.axes == l1.axes and l0.space == l1.space
+                np.testing.assert_allclose(l1.values, l0.values, rtol=1e-6)
+    # Same tree evaluates the same after the round trip.
+    rng = np.random.default_rng(1)
+    wi = rng.normal(size=(30, 3)); wi[:, 2] = abs(wi[:, 2]); wi /= np.linalg.norm(wi, axis=1)[:, None]
+    wo = rng.normal(size=(30, 3)); wo[:, 2] = abs(wo[:, 2]); wo /= np.linalg.norm(wo, axis=1)[:, None]
+    tex = rng.integers(0, 30, 30)
+    np.testing.assert_allclose(eval_svbrdf(back, wi, wo, tex), eval_svbrdf(tree, wi, wo, tex), rtol=1e-5)
+
+
+def test_overwrite_is_atomic_and_leaves_no_temporaries(tmp_path):
+    rng = np.random.default_rng(0)
+    save_tree(make_tree(rng, K=2), tmp_path / "t.ist")
+    save_tree(make_tree(rng, K=3), tmp_path / "t.ist")
+    assert load_tree(tmp_path / "t.ist").n_terms == 3
+    assert sorted(os.listdir(tmp_path)) == ["t.ist"]
+    assert not (tmp_path / "t.ist" / "weights" / "03.exr").exists()
+
+
+def test_refuses_to_replace_something_that_is_not_a_tree(tmp_path):
+    (tmp_path / "t.ist").mkdir()
+    (tmp_path / "t.ist" / "precious.txt").write_text("user data")
+    with pytest.raises(ISTError, match="not a shade tree"):
+        save_tree(make_tree(np.random.default_rng(0)), tmp_path / "t.ist")
+    assert (tmp_path / "t.ist" / "precious.txt").read_text() == "user data"
+
+
+def test_failed_write_leaves_the_old_tree(tmp_path, monkeypatch):
+    rng = np.random.default_rng(0)
+    save_tree(make_tree(rng, K=2), tmp_path / "t.ist")
+    bad = make_tree(rng, K=2)
+    bad.options = {"not json": object()}
+    with pytest.raises(TypeError):
+        save_tree(bad, tmp_path / "t.ist")
+    assert load_tree(tmp_path / "t.ist").n_terms == 2
+    assert sorted(os.listdir(tmp_path)) == ["t.ist"]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d, p: d.update(schema_version=7), "schema_version 7"),
+    (lambda d, p: d.update(format="other"), "format should be"),
+    (lambda d, p: d.update(level="3d"), "level '3d'"),
+    (lambda d, p: d.update(n_terms=5), "n_terms 5"),
+    (lambda d, p: d.update(texels=[4, 4]), "weight map 0 is 5x6"),
+    (lambda d, p: d["bases"][0]["terms"][0]["leaves"][1].update(shape=[7, 5]), "axis phi_d: 4 coordinates for 5"),
+    (lambda d, p: d["bases"][0]["terms"][0]["leaves"][0].update(axes=["theta_x"]), "unknown axis"),
+    (lambda d, p: (p / "weights" / "01.exr").unlink(), "image file not found"),
+    (lambda d, p: (p / d["bases"][1]["terms"][1]["leaves"][0]["file"]).write_text('{"x": [0, 1], "values": [[1, 2, 3], [1, NaN, 3]]}'), "non-finite"),
+    (lambda d, p: (p / d["bases"][1]["terms"][1]["leaves"][0]["file"]).write_text('{"x": [0, 1]'), "not JSON"),
+])
+def test_loading_validates(tmp_path, edit, message):
+    p = save_tree(make_tree(np.random.default_rng(0)), tmp_path / "t.ist")
+    doc = json.loads((p / "tree.json").read_text())
+    edit(doc, p)
+    (p / "tree.json").write_text(json.dumps(doc))
+    with pytest.raises(ISTError, match=message):
+        load_tree(p)
+
+
+def test_nonfinite_weight_map_is_refused(tmp_path):
+    tree = make_tree(np.random.default_rng(0))
+    tree.weights[1, 2, 3, 0] = np.nan
+    p = save_tree(tree, tmp_path / "t.ist")
+    with pytest.raises(ISTError, match=r"01\.exr: weight map 1: 1 non-finite"):
+        load_tree(p)
+
+
+def test_leaf_interpolation_is_multilinear_and_periodic():
+    x = np.array([0.0, 1.0, 3.0])
+    y = np.array([0.0, 0.5, 1.0, 1.5])
+    vals = (x[:, None] * 2 + y[None, :] * 3)[..., None]          # bilinear function
+    leaf = Leaf(("theta_d", "theta_h"), (x, y), vals)
+    qx, qy = np.array([0.3, 2.2, 5.0, -1.0]), np.array([0.1, 1.2, 0.7, 9.0])
+    got = eval_leaf(leaf, {"theta_d": qx, "theta_h": qy})[..., 0]
+    np.testing.assert_allclose(got, np.clip(qx, 0, 3) * 2 + np.clip(qy, 0, 1.5) * 3)
+    # phi_d has period pi: between the last centre and the first one, it wraps.
+    c = (np.arange(4) + 0.5) * np.pi / 4
+    per = Leaf(("phi_d",), (c,), np.array([0.0, 1, 2, 3])[:, None])
+    mid = eval_leaf(per, {"phi_d": np.array([0.0, np.pi, c[1] + np.pi])})[..., 0]
+    np.testing.assert_allclose(mid, [1.5, 1.5, 1.0])
+
+
+def test_hsv_round_trip():
+    rgb = np.random.default_rng(0).uniform(0, 2, (100, 3))
+    np.testing.assert_allclose(hsv_to_rgb(rgb_to_hsv(rgb)), rgb, atol=1e-12)
