@@ -36,7 +36,7 @@ def load_capture(path, *, color_space=None):
     p = Path(path).expanduser()
     if not p.exists():
         raise CaptureError(p, "capture not found (no such file or folder)")
-    p = p.absolute()
+    p = Path(os.path.abspath(p))
     if color_space is not None and color_space not in COLOR_SPACES:
         raise CaptureError(p, f"unknown color_space {color_space!r} (expected 'linear' or 'srgb')")
     if p.is_dir():

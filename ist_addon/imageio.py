@@ -88,8 +88,11 @@ def _oiio():
     return oiio
 
 
-def _first_line(text):
-    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+def _first_line(text, path=None):
+    text = str(text)
+    if path is not None:
+        text = text.replace(str(path), Path(path).name)
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     return lines[0] if lines else "unknown error"
 
 
@@ -100,9 +103,12 @@ def _open(path):
         raise ImageReadError(path, "image file not found")
     if not path.is_file():
         raise ImageReadError(path, "not a regular file")
-    inp = oiio.ImageInput.open(str(path))
+    # Keep colour as stored: no premultiplication by alpha (alpha is ignored).
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
     if inp is None:
-        raise ImageReadError(path, f"cannot read image ({_first_line(oiio.geterror())})")
+        raise ImageReadError(path, f"cannot read image ({_first_line(oiio.geterror(), path)})")
     return inp
 
 
@@ -163,7 +169,7 @@ def read_pixels(path, expect_size=None):
             pix = inp.read_image(0, 0, 0, h.nchannels, fmt)
             if pix is None or inp.has_error:
                 raise ImageReadError(
-                    path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror())})")
+                    path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror(), path)})")
         finally:
             inp.close()
     pix = np.asarray(pix).reshape(h.height, h.width, h.nchannels)[..., chans]
@@ -184,13 +190,15 @@ def read_pixels(path, expect_size=None):
 
 
 def check_linear(path, rgb):
-    """Refuse NaN, infinite or negative values in a float image (with a count)."""
-    bad_nan = int(np.count_nonzero(~np.isfinite(rgb)))
-    if bad_nan:
-        raise ImageReadError(path, f"{bad_nan} pixel value(s) are NaN or infinite")
-    bad_neg = int(np.count_nonzero(rgb < 0))
-    if bad_neg:
-        raise ImageReadError(path, f"{bad_neg} pixel value(s) are negative")
+    """Refuse NaN, infinite or negative values in a float image, with counts."""
+    n_nan = int(np.count_nonzero(np.isnan(rgb)))
+    n_inf = int(np.count_nonzero(np.isinf(rgb)))
+    n_neg = int(np.count_nonzero(rgb < 0))
+    if n_nan or n_inf or n_neg:
+        parts = [f"{n} {what}" for n, what in ((n_nan, "NaN"), (n_inf, "infinite"), (n_neg, "negative"))
+                 if n]
+        raise ImageReadError(path, f"{', '.join(parts)} pixel value(s) of {rgb.size} in a linear "
+                                   "image (values must be finite and >= 0)")
 
 
 def srgb_to_linear(v):
