@@ -1,0 +1,115 @@
+"""Rusinkiewicz half/difference coordinates (Lawrence et al. 2006, Sections 3 and 4.4.2).
+
+The paper reparameterizes every BRDF by the half vector w_h = normalize(w_i + w_o) and
+the difference vector w_d, which is w_i expressed in a frame where w_h is the pole
+(Rusinkiewicz 1998).  All functions here work in the *local* frame of a texel: +z is
+the normal, +x the tangent, +y = z cross x.  They are vectorized over any leading shape
+(`wi`, `wo` of shape (..., 3)) and return float64 unless given float32.
+
+    theta_h, phi_h : polar and azimuth angle of w_h
+    theta_d, phi_d : polar and azimuth angle of w_d = R_y(-theta_h) R_z(-phi_h) w_i
+
+Reciprocity: swapping w_i and w_o leaves w_h unchanged and rotates w_d by pi about the
+pole, i.e. (theta_d, phi_d) -> (theta_d, phi_d + pi).  That is why the grids fold phi_d
+into [0, pi) (see `fold_phi_d` and grid.py).
+
+The theta_h axis of the isotropic grid is warped (`warp_theta_h` / `unwarp_theta_h`):
+theta_h = (pi/2) * u**2 with u uniform in [0, 1] (the MERL BRDF database warp,
+Matusik et al. 2003).  Specular lobes are narrow in theta_h and live near theta_h = 0;
+with the warp the cell width d theta_h = pi u du grows linearly from zero, so a grid of
+100 cells has its first ten cells inside theta_h < 0.9 degrees and still reaches
+90 degrees, i.e. it resolves a sharp highlight without spending cells on the smooth
+far tail.  The inverse u = sqrt(2 theta_h / pi) is monotone and has a closed form,
+which keeps splatting (grid.py) exact.
+"""
+
+import numpy as np
+
+HALF_PI = np.pi / 2
+
+
+def _normalize(v):
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1)
+
+
+def to_rusink(wi, wo):
+    """(wi, wo) unit vectors toward light and camera -> (theta_h, phi_h, theta_d, phi_d).
+
+    phi_h in (-pi, pi], phi_d in (-pi, pi] (unfolded; use fold_phi_d for the grids).
+    Inputs need not be above the horizon; theta_h is then > pi/2.
+    """
+    wi = np.asarray(wi)
+    wo = np.asarray(wo)
+    dt = np.float32 if (wi.dtype == np.float32 and wo.dtype == np.float32) else np.float64
+    wi = wi.astype(np.float64, copy=False)
+    wo = wo.astype(np.float64, copy=False)
+    h = _normalize(wi + wo)
+    # wi == -wo (exactly opposite) has no half vector; take the normal, theta_d = pi/2.
+    degenerate = np.linalg.norm(wi + wo, axis=-1) < 1e-12
+    if np.any(degenerate):
+        h = np.where(degenerate[..., None], np.array([0.0, 0.0, 1.0]), h)
+    theta_h = np.arccos(np.clip(h[..., 2], -1.0, 1.0))
+    phi_h = np.arctan2(h[..., 1], h[..., 0])
+    # d = R_y(-theta_h) R_z(-phi_h) wi
+    cp, sp = np.cos(phi_h), np.sin(phi_h)
+    x1 = cp * wi[..., 0] + sp * wi[..., 1]
+    y1 = -sp * wi[..., 0] + cp * wi[..., 1]
+    z1 = wi[..., 2]
+    ct, st = np.cos(theta_h), np.sin(theta_h)
+    dx = ct * x1 - st * z1
+    dy = y1
+    dz = st * x1 + ct * z1
+    theta_d = np.arccos(np.clip(dz, -1.0, 1.0))
+    phi_d = np.arctan2(dy, dx)
+    return tuple(a.astype(dt, copy=False) for a in (theta_h, phi_h, theta_d, phi_d))
+
+
+def from_rusink(theta_h, phi_h, theta_d, phi_d):
+    """Inverse of to_rusink: -> (wi, wo), each (..., 3) float64 unit vectors.
+
+    w_h = (sin th cos ph, sin th sin ph, cos th); w_i = R_z(phi_h) R_y(theta_h) w_d;
+    w_o = 2 (w_i . w_h) w_h - w_i (mirror of w_i about w_h).
+    """
+    theta_h, phi_h, theta_d, phi_d = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (theta_h, phi_h, theta_d, phi_d)))
+    sd = np.sin(theta_d)
+    dx, dy, dz = sd * np.cos(phi_d), sd * np.sin(phi_d), np.cos(theta_d)
+    ct, st = np.cos(theta_h), np.sin(theta_h)
+    x1 = ct * dx + st * dz
+    z1 = -st * dx + ct * dz
+    y1 = dy
+    cp, sp = np.cos(phi_h), np.sin(phi_h)
+    wi = np.stack([cp * x1 - sp * y1, sp * x1 + cp * y1, z1], axis=-1)
+    h = np.stack([st * cp, st * sp, ct], axis=-1)
+    wo = 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
+    return wi, wo
+
+
+def fold_phi_d(phi_d):
+    """Fold phi_d into [0, pi): phi_d and phi_d + pi are one cell by reciprocity."""
+    return np.mod(phi_d, np.pi)
+
+
+def warp_theta_h(theta_h):
+    """theta_h -> u in [0, 1] with theta_h = (pi/2) u^2 (MERL warp; see module docstring)."""
+    return np.sqrt(np.clip(np.asarray(theta_h) / HALF_PI, 0.0, None))
+
+
+def unwarp_theta_h(u):
+    """u in [0, 1] -> theta_h = (pi/2) u^2."""
+    u = np.asarray(u)
+    return HALF_PI * u * u
+
+
+def to_frame(v, normal, tangent):
+    """Express world-frame directions v (..., 3) in the frame (t, b = n x t, n).
+
+    normal and tangent broadcast against v; tangent is Gram-Schmidt orthogonalized to n.
+    """
+    n = _normalize(np.asarray(normal, dtype=np.float64))
+    t = np.asarray(tangent, dtype=np.float64)
+    t = _normalize(t - np.sum(t * n, axis=-1, keepdims=True) * n)
+    b = np.cross(n, t)
+    return np.stack([np.sum(v * t, axis=-1), np.sum(v * b, axis=-1), np.sum(v * n, axis=-1)],
+                    axis=-1)
