@@ -103,12 +103,12 @@ def summarize(capture, pixels=True):
         "light_dirs_center": lights.round(6).tolist(),
         "view_dirs_center": views.round(6).tolist(),
     }
-    # Per-texel extremes for point emitters (corners and centre are enough only for
-    # the zenith of a plane; use every texel of a coarse grid to be safe).
+    # Per-texel extremes for point emitters, on a grid of at most 256 x 256 texels that
+    # includes the edge rows and columns (every texel for smaller images).
     if not capture.all_distant:
-        pos = texel_positions(capture).reshape(-1, 3)
-        step = max(1, pos.shape[0] // 65536)
-        pos = pos[::step]
+        r = np.unique(np.linspace(0, H - 1, min(H, 256)).round().astype(int))
+        c = np.unique(np.linspace(0, W - 1, min(W, 256)).round().astype(int))
+        pos = texel_positions(capture)[np.ix_(r, c)].reshape(-1, 3)
         th_i, th_o, ang, dist_l, dist_v = [], [], [], [], []
         for e in capture.entries:
             wi, rl = directions(e.light, pos)
