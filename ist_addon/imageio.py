@@ -184,8 +184,7 @@ def read_pixels(path, expect_size=None):
     else:
         rgb = np.ascontiguousarray(pix, dtype=np.float32)
         valid = np.ones(rgb.shape, dtype=bool)
-        finite = rgb[np.isfinite(rgb)]
-        raw_max = float(finite.max()) if finite.size else 0.0
+        raw_max = float(np.max(rgb, initial=0.0, where=np.isfinite(rgb)))
     return ImageData(rgb=rgb, valid=valid, header=h, raw_max=raw_max)
 
 

@@ -142,12 +142,15 @@ def summarize(capture, pixels=True):
     n_in = 0
     n_zero_in = 0
     raw_max = 0.0
+    # Observations take ~5x the image's bytes per texel: blocks of 1/16 image keep the
+    # working set at about one image.
+    blocks = row_blocks(capture, max_texels=max(4096, (W * H) // 16))
     for e in capture.entries:
         rgb, valid = read_image(capture, e)     # one image in memory at a time
         n_sat += int(valid.size - np.count_nonzero(valid))
         n_chan += valid.size
         raw_max = max(raw_max, float(rgb.max()))
-        for rs in row_blocks(capture):
+        for rs in blocks:
             ob = observe(capture, e, rgb, valid, rows=rs)
             n_zero += int(np.count_nonzero(ob.conf == 0))
             conf_sum += float(ob.conf.sum(dtype=np.float64))

@@ -77,18 +77,20 @@ def test_inspect_text_and_plot(tmp_path):
 
 
 def test_inspect_point_lights_and_diligent(tmp_path):
-    es = default_entries(n=2)
+    es = default_entries(n=1)
     es[0]["light"] = {"position": [0.0, 0.0, 0.1]}
     es[0]["view"] = {"position": [0.0, 0.0, 0.1]}
     d = write_capture(tmp_path / "pt", entries=es)
     cap = load_capture(d)
     s = inspect_cmd.summarize(cap)
-    assert s["light_kind"] == "distant+point" and s["view_kind"] == "distant+point"
-    # Texel centres: the farthest is the corner texel at (+-0.035, +-0.025).
-    far = np.hypot(0.035, 0.025)
-    assert s["light_distance_m"] == pytest.approx([np.hypot(0.005, np.hypot(0.005, 0.1)),
-                                                   np.hypot(far, 0.1)], rel=1e-6)
-    assert s["per_texel_theta_i_deg"][1] == pytest.approx(np.degrees(np.arctan2(far, 0.1)), rel=1e-6)
+    assert s["light_kind"] == "point" and s["view_kind"] == "point"
+    # Texel centres nearest to and farthest from the foot of the light (8x6 over 8x6 cm).
+    near, far = np.hypot(0.005, 0.005), np.hypot(0.035, 0.025)
+    assert s["light_distance_m"] == pytest.approx([np.hypot(near, 0.1), np.hypot(far, 0.1)], rel=1e-6)
+    assert s["view_distance_m"] == pytest.approx(s["light_distance_m"])
+    assert s["per_texel_theta_i_deg"] == pytest.approx(
+        [np.degrees(np.arctan2(near, 0.1)), np.degrees(np.arctan2(far, 0.1))], rel=1e-5)
+    assert s["light_view_angle_deg"][1] < 0.05
     text = inspect_cmd.format_summary(s)
     assert "light dist" in text and "theta_i" in text
     dl = write_diligent(tmp_path / "dl", n=3)
@@ -97,8 +99,8 @@ def test_inspect_point_lights_and_diligent(tmp_path):
 
 
 def test_inspect_memory_is_one_image_at_a_time(tmp_path):
-    """Peak traced memory must not grow with the number of images."""
-    size = (96, 80)
+    """Peak traced memory does not grow with the number of images and stays a few images."""
+    size = (256, 192)
 
     def peak(n):
         es = default_entries(n=n)
@@ -113,9 +115,9 @@ def test_inspect_memory_is_one_image_at_a_time(tmp_path):
         return pk
 
     one_image = size[0] * size[1] * 3 * 4
-    p2, p16 = peak(2), peak(16)
-    assert p16 < 1.2 * p2 + one_image, (p2, p16)
-    assert p16 < 16 * one_image                 # far below holding all 16 images
+    p2, p12 = peak(2), peak(12)
+    assert p12 < 1.1 * p2 + 0.25 * one_image, (p2, p12)
+    assert p12 < 4 * one_image, (p12, one_image)
 
 
 def test_inspect_in_process_run_and_bad_plot(tmp_path, capsys):
