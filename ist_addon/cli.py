@@ -10,6 +10,8 @@ from .errors import ISTError
 COMMANDS = {
     "inspect": ".inspect_cmd",
     "synth": ".synth.cli",
+    "plan": ".acquire.plan_cmd",
+    "capture": ".acquire.capture_cmd",
 }
 
 

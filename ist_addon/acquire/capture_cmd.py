@@ -1,0 +1,95 @@
+"""Run a capture plan on a GRBL gantry, writing ist-capture v1 incrementally; resumable.
+
+`python -m ist_addon capture --port PORT --plan plan.json --out CAPTURE_DIR
+--trigger-cmd CMD --incoming DIR [--baud 115200 --axis-map ... --timeout S]`.
+PORT is a device path or a pyserial URL. Re-running the same command resumes.
+"""
+
+import sys
+from pathlib import Path
+
+from .axes import DEFAULT_MAP, AxisMap
+from .errors import AcquireError, GantryError
+from .grbl import GrblClient
+from .plan import load_plan
+from .run import CaptureFault, CaptureFolder, run_shots
+from .trigger import Incoming, parse_trigger
+
+
+def add_arguments(p):
+    p.add_argument("--port", required=True, help="serial device or pyserial URL (e.g. /dev/ttyUSB0)")
+    p.add_argument("--plan", type=Path, required=True, help="ist-plan JSON (see `plan`)")
+    p.add_argument("--out", type=Path, required=True, help="capture folder (created or resumed)")
+    p.add_argument("--trigger-cmd", required=True,
+                   help="'gcode:M62 P0;G4 P0.2;M63 P0' (sent to the gantry) or a shell "
+                        "command (optionally 'shell:...'; gets $IST_SHOT)")
+    p.add_argument("--incoming", type=Path, required=True,
+                   help="folder where the camera or the tethering tool puts new images")
+    p.add_argument("--incoming-pattern", default="*", help="glob of image files to pick up (default *)")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--axis-map", default=DEFAULT_MAP,
+                   help=f"quantity=AXIS[*scale][+offset],... or a .json file (default {DEFAULT_MAP})")
+    p.add_argument("--feed", type=float, help="feed rate for G1 moves (units/min); default G0 rapids")
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="reply timeout for one G-code block or status report (default 10)")
+    p.add_argument("--move-timeout", type=float, default=120.0, metavar="S",
+                   help="time for a move to reach Idle (default 120)")
+    p.add_argument("--home-timeout", type=float, default=120.0, metavar="S")
+    p.add_argument("--no-home", action="store_true", help="do not home ($H) before the first shot")
+    p.add_argument("--image-timeout", type=float, default=30.0, metavar="S",
+                   help="time for the new image to arrive after the trigger (default 30)")
+    p.add_argument("--trigger-timeout", type=float, default=30.0, metavar="S",
+                   help="time limit of a shell trigger command (default 30)")
+    p.add_argument("--stable", type=float, default=0.5, metavar="S",
+                   help="a new file is complete once its size stays the same this long (default 0.5)")
+    p.add_argument("--poll", type=float, default=0.1, metavar="S", help="status poll interval")
+    p.add_argument("--name", help="capture name (default: the folder name)")
+    p.add_argument("--color-space", choices=("linear", "srgb"), default="linear")
+    p.add_argument("--size-m", type=float, nargs=2, metavar=("W", "H"))
+    p.add_argument("--light-intensity", type=float, nargs=3, metavar=("R", "G", "B"),
+                   help="override the plan's light_intensity for every shot")
+    p.add_argument("--exposure", type=float, help="override the plan's exposure for every shot")
+
+
+def run(args):
+    plan = load_plan(args.plan)
+    axis_map = AxisMap.parse(args.axis_map)
+    axis_map.check_plan(plan)
+    incoming = Incoming(args.incoming, args.incoming_pattern, args.stable)
+    out = args.out.resolve()
+    inc = args.incoming.resolve()
+    if inc == out or out in inc.parents:
+        raise AcquireError(f"{args.incoming}: the incoming folder must not be inside --out")
+    folder = CaptureFolder(args.out, plan, args.name, args.color_space, args.size_m,
+                           args.light_intensity, args.exposure, axis_map).open()
+    if folder.adopted:
+        print(f"adopted {len(folder.adopted)} image(s) already in {folder.images} for shot(s) "
+              f"{', '.join(map(str, folder.adopted))}")
+    for p in folder.unknown:
+        print(f"note: {p} is not an image of this plan; left alone", file=sys.stderr)
+    todo = folder.remaining()
+    if not todo:
+        print(f"{folder.manifest}: all {len(plan)} shots are done")
+        return 0
+    print(f"{len(todo)} of {len(plan)} shots to do")
+    gantry = GrblClient.open(args.port, args.baud, reply_timeout=args.timeout,
+                             poll_interval=args.poll)
+    try:
+        trigger = parse_trigger(args.trigger_cmd, gantry, args.trigger_timeout)
+        try:
+            st = gantry.connect()
+            if not args.no_home:
+                gantry.home(args.home_timeout)
+            elif st.base == "Alarm":
+                raise GantryError("the gantry is in the Alarm state after reset; home it ($H) "
+                                  "or run without --no-home")
+            gantry.setup()
+        except GantryError as exc:
+            raise CaptureFault(f"{args.port}: before the first shot: {exc}. Gantry: "
+                               f"{gantry.stop(min(2.0, args.timeout))}") from None
+        run_shots(folder, gantry, trigger, incoming, axis_map, args.feed, args.move_timeout,
+                  args.image_timeout, progress=print)
+    finally:
+        gantry.close()
+    print(f"{folder.manifest}: all {len(plan)} shots are done")
+    return 0

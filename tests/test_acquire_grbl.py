@@ -1,0 +1,136 @@
+"""The GRBL client against a simulated GRBL 1.1 device on a real pseudo-terminal."""
+
+import pytest
+
+from grbl_sim import GrblSim
+from ist_addon.acquire.errors import GantryAlarm, GantryDisconnected, GantryTimeout
+from ist_addon.acquire.grbl import GrblClient, GrblCommandError, parse_status
+
+
+@pytest.fixture
+def sim(tmp_path):
+    with GrblSim(tmp_path, speed=500.0) as s:
+        yield s
+
+
+def client(sim, timeout=1.0):
+    return GrblClient.open(sim.port, 115200, reply_timeout=timeout, poll_interval=0.01)
+
+
+def test_parse_status():
+    st = parse_status("<Hold:0|MPos:1.000,-2.500,3.000|FS:0,0|WCO:0.500,0.000,0.000>")
+    assert st.state == "Hold:0" and st.base == "Hold"
+    assert st.mpos == (1.0, -2.5, 3.0) and st.wco == (0.5, 0.0, 0.0)
+
+
+def test_banner_homing_and_move_polls_until_idle(sim):
+    c = client(sim)
+    try:
+        st = c.connect()
+        assert c.version == "1.1h"
+        assert st.base == "Alarm"                   # homing required after reset
+        with pytest.raises(GrblCommandError, match=r"error:9 .*alarm"):
+            c.command("G0 X1")
+        c.home(timeout=5)
+        c.setup()
+        st = c.move_to({"X": 120.0, "Y": 30.0, "A": 15.0}, timeout=5)
+        assert st.base == "Idle" and st.mpos == (120.0, 30.0, 0.0, 15.0)
+        states = [t for d, t in c.log if d == "<" and t.startswith("<")]
+        assert any(t.startswith("<Run") for t in states)     # it really waited through Run
+        assert states[-1].startswith("<Idle")
+        assert sim.lines == ["G0 X1", "$H", "G21 G90", "G90 G0 X120.000 Y30.000 A15.000"]
+        assert sim.realtime[0] == b"\x18"
+    finally:
+        c.close()
+
+
+def test_error_replies_carry_grbl_meaning(sim):
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GrblCommandError, match=r"error:20 to 'G5' \(unsupported or invalid g-code"):
+            c.command("G5")
+        with pytest.raises(GrblCommandError, match="error:22.*feed rate has not yet been set"):
+            c.command("G1 X10")
+        with pytest.raises(GrblCommandError, match="error:3.*not recognized"):
+            c.command("$Q")
+        c.command("G1 X10 F6000")      # with a feed it is fine
+    finally:
+        c.close()
+
+
+def test_alarm_during_a_move(sim):
+    sim.inject("alarm", r"^G90 G0", nth=1, code=1)
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GantryAlarm, match="ALARM:1 .*hard limit"):
+            c.move_to({"X": 50.0}, timeout=5)
+    finally:
+        c.close()
+
+
+def test_no_reply_times_out(sim):
+    sim.inject("mute", r"^G90 G0", nth=1)
+    c = client(sim, timeout=0.3)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GantryTimeout, match="no reply .*'G90 G0 X5.000'"):
+            c.move_to({"X": 5.0}, timeout=5)
+        assert "no banner" in c.stop()
+    finally:
+        c.close()
+
+
+def test_disconnect_is_reported(sim):
+    sim.inject("disconnect", r"^G90 G0", nth=1)
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GantryDisconnected, match="port lost"):
+            c.move_to({"X": 5.0}, timeout=5)
+        assert "port is gone" in c.stop()
+    finally:
+        c.close()
+
+
+def test_stop_holds_then_resets_and_keeps_position(sim):
+    """Feed hold before the reset: GRBL keeps its position (no ALARM:3)."""
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        c.command("G90 G0 X300")        # 0.6 s at the simulated speed
+        assert c.status().base == "Run"
+        assert c.stop() == "feed hold sent; soft reset done"
+        i_hold, i_reset = sim.realtime.index(b"!"), len(sim.realtime) - 1
+        assert sim.realtime[i_reset] == b"\x18" and i_hold < i_reset
+        st = c.status()
+        assert st.base == "Idle"                   # not Alarm: the position is trusted
+        assert 0.0 < st.mpos[0] < 300.0           # stopped part way
+        assert not any(t.startswith("ALARM") for d, t in c.log if d == "<")
+    finally:
+        c.close()
+
+
+def test_reset_in_motion_without_hold_raises_alarm_state(sim):
+    """The sim behaves like GRBL: a reset while running loses position (ALARM:3)."""
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        c.command("G90 G0 X300")
+        c.reset()
+        assert ("<", "ALARM:3") in c.log
+        assert c.status().base == "Alarm"
+    finally:
+        c.close()
+
+
+def test_cannot_open_port():
+    with pytest.raises(GantryDisconnected, match="cannot open the gantry port '/nonexistent/tty'"):
+        GrblClient.open("/nonexistent/tty")
