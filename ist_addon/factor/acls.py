@@ -1,0 +1,196 @@
+"""ACLS and SACLS: alternating constrained least squares (Section 4.2).
+
+    acls:  min |C (V - W H)|^2                       W >= 0, H in the constraint set
+    sacls: min |C (V - W H)|^2 + sum_r [lam sum_{i != j_r} W_ri^2 + mu (1 - sum_i W_ri)^2]
+
+(Section 4.2.1; Section 4.2.2, Eq. 3-5; confidence weights Section 4.4.1, Eq. 7.)
+lam and mu are given in units of the variance of V. Each half-step solves its
+subproblem exactly, so the objective, recorded after every half-step, never increases.
+Both start from W and H inside the feasible region (Section 4.4.3: k-means centres).
+"""
+
+import numbers
+
+import numpy as np
+
+from ..errors import ISTError
+from .constraints import HConstraints
+from .kmeans import kmeans
+from .result import Factorization
+from .source import CHUNK_ROWS, array_chunks, as_array2d
+from .steps import HStats, WStep, h_step, penalty
+
+
+def as_rng(seed):
+    """A numpy Generator from an int seed or a Generator."""
+    if isinstance(seed, np.random.Generator):
+        return seed
+    if seed is None or isinstance(seed, numbers.Integral):
+        return np.random.default_rng(seed)
+    raise ISTError(f"seed must be an int or a numpy.random.Generator; got {type(seed).__name__}")
+
+
+def check_inputs(V, k, C=None, lam=0.0, mu=0.0, tol=1e-5, max_iter=200):
+    """Validate once at the top; returns V, C (arrays) with clear ISTError messages."""
+    V = as_array2d(V, "V")
+    n, m = V.shape
+    if not isinstance(k, numbers.Integral) or k < 1:
+        raise ISTError(f"k (number of terms) must be an integer >= 1; got {k!r}")
+    if k > min(n, m):
+        raise ISTError(f"k = {k} terms is more than min(rows, columns) = {min(n, m)} of V")
+    for name, val in (("lam", lam), ("mu", mu)):
+        if not np.isfinite(val) or val < 0:
+            raise ISTError(f"{name} must be finite and >= 0 (in units of the variance of V); got {val!r}")
+    if not (tol > 0) or not np.isfinite(tol):
+        raise ISTError(f"tol must be > 0; got {tol!r}")
+    if not isinstance(max_iter, numbers.Integral) or max_iter < 1:
+        raise ISTError(f"max_iter must be an integer >= 1; got {max_iter!r}")
+    if C is not None:
+        C = as_array2d(C, "C")
+        if C.shape != V.shape:
+            raise ISTError(f"C has shape {C.shape}; it must match V, {V.shape}")
+    return V, C
+
+
+def data_stats(V, C, chunk_rows=CHUNK_ROWS):
+    """Mean and variance of V over entries with C > 0, total |C V|^2, and finiteness checks."""
+    s = s2 = cnt = cv2 = 0.0
+    for _, _, Vc, C2c in array_chunks(V, C, chunk_rows):
+        if not np.all(np.isfinite(Vc)):
+            raise ISTError("V contains NaN or infinite values; give them confidence 0 and any finite value")
+        if C2c is None:
+            s += Vc.sum()
+            s2 += np.einsum("ij,ij->", Vc, Vc)
+            cnt += Vc.size
+            cv2 += np.einsum("ij,ij->", Vc, Vc)
+        else:
+            if not np.all(np.isfinite(C2c)):
+                raise ISTError("C contains NaN or infinite values")
+            mask = C2c > 0
+            s += Vc[mask].sum()
+            s2 += np.einsum("ij,ij->", Vc * mask, Vc)
+            cnt += mask.sum()
+            cv2 += np.einsum("ij,ij->", C2c * Vc, Vc)
+    if C is not None and np.any(np.asarray(C[: min(V.shape[0], 4096)]) < 0):
+        raise ISTError("C (confidence) must be >= 0")
+    if cnt == 0:
+        raise ISTError("every entry of V has confidence 0: nothing to factor")
+    mean = s / cnt
+    var = max(s2 / cnt - mean * mean, 0.0)
+    return {"mean": mean, "var_V": var, "count": cnt, "cv2": cv2}
+
+
+def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_ROWS, trace=None):
+    """Run the alternation from a feasible (W, H). lam, mu absolute. Returns the state.
+
+    The objective is recorded at the start (if `trace` is empty) and after every
+    half-step. Stops when an iteration lowers it by less than tol (relative).
+    """
+    n, m = V.shape
+    k = H.shape[0]
+    weighted = C is not None
+    trace = [] if trace is None else trace
+    rejected = 0
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        ws = WStep(H, lam, mu, weighted)
+        stats = HStats(k, m, weighted)
+        q_old = q_new = pen = 0.0
+        for i0, i1, Vc, C2c in array_chunks(V, C, chunk_rows):
+            Wc, G0, B0 = ws.solve(Vc, C2c)
+            if not trace:
+                q_old += ws.quad(W[i0:i1], G0, B0)
+            q_new += ws.quad(Wc, G0, B0)
+            pen += penalty(Wc, lam, mu).sum()
+            W[i0:i1] = Wc
+            stats.add(Wc, Vc, C2c)
+        if not trace:
+            trace.append(cv2 + q_old)
+        start = trace[-1]
+        trace.append(cv2 + q_new)
+        H, f_h, kept = h_step(stats, H, cons)
+        rejected += kept
+        trace.append(cv2 + 2.0 * f_h + pen)
+        if start - trace[-1] <= tol * max(abs(start), 1e-300):
+            converged = True
+            break
+    return W, H, trace, it, converged, rejected
+
+
+def initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample, stats):
+    """Feasible starting bases H0 (Section 4.4.3): subsets of k-means centres, or random."""
+    n, m = V.shape
+    if init == "random":
+        return [cons.project(rng.uniform(0.0, 2.0 * max(stats["mean"], 1e-12), (k, m)))
+                for _ in range(n_restarts)]
+    if init != "kmeans":
+        raise ISTError(f"init must be 'kmeans', 'random' or a pair (W0, H0); got {init!r}")
+    rows = np.arange(n) if n <= kmeans_sample else np.sort(rng.choice(n, kmeans_sample, replace=False))
+    X = np.asarray(V[rows], dtype=np.float64)
+    Wt = None if C is None else np.asarray(C[rows], dtype=np.float64) ** 2
+    n_c = max(k, min(kmeans_k, X.shape[0]))
+    centres, _ = kmeans(X, n_c, rng, Wt)
+    return [cons.project(np.maximum(centres[np.sort(rng.choice(n_c, k, replace=False))], 0.0))
+            for _ in range(n_restarts)]
+
+
+def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0, tol=1e-5,
+          max_iter=200, n_restarts=4, restart_iters=10, kmeans_k=20, kmeans_sample=20000,
+          chunk_rows=CHUNK_ROWS, method="sacls"):
+    """Sparse ACLS (Section 4.2.2, Eq. 3-5) with confidence C (Section 4.4.1) and constraints on H.
+
+    V: (n, m) array (float32 recommended; memory maps work). k: number of terms.
+    lam, mu: sparsity and sum-to-one weights in units of the variance of V.
+    C: (n, m) confidence, 0 = missing. constraints: HConstraints (default H >= 0).
+    init: 'kmeans' (k-means with kmeans_k centres on up to kmeans_sample rows, then
+    n_restarts random subsets of k centres, Section 4.4.3), 'random', or (W0, H0).
+    Each restart runs restart_iters iterations (None: to convergence); the one with the
+    lowest objective continues to convergence (tol: relative decrease per iteration).
+    """
+    V, C = check_inputs(V, k, C, lam, mu, tol, max_iter)
+    n, m = V.shape
+    rng = as_rng(seed)
+    cons = (constraints or HConstraints())
+    if not isinstance(cons, HConstraints):
+        raise ISTError("constraints must be an HConstraints")
+    cons = cons.checked(k, m)
+    if not isinstance(n_restarts, numbers.Integral) or n_restarts < 1:
+        raise ISTError(f"n_restarts must be an integer >= 1; got {n_restarts!r}")
+    stats = data_stats(V, C, chunk_rows)
+    lam_a, mu_a = lam * stats["var_V"], mu * stats["var_V"]
+    if isinstance(init, (tuple, list)):
+        W0, H0 = (np.asarray(a, dtype=np.float64) for a in init)
+        if W0.shape != (n, k) or H0.shape != (k, m):
+            raise ISTError(f"init (W0, H0) must have shapes {(n, k)} and {(k, m)}; got {W0.shape}, {H0.shape}")
+        starts = [(np.maximum(W0, 0.0), cons.project(H0))]
+    else:
+        starts = [(np.full((n, k), 1.0 / k), H0)
+                  for H0 in initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample, stats)]
+    args = (lam_a, mu_a, cons, tol)
+    if len(starts) == 1 or restart_iters is None:
+        runs = [alternate(V, C, W0.copy(), H0, *args, max_iter, stats["cv2"], chunk_rows)
+                for W0, H0 in starts]
+        best = min(runs, key=lambda r: r[2][-1])
+    else:
+        runs = [alternate(V, C, W0.copy(), H0, *args, min(restart_iters, max_iter), stats["cv2"], chunk_rows)
+                for W0, H0 in starts]
+        best = min(runs, key=lambda r: r[2][-1])
+        W, H, trace, it, conv, rej = best
+        if not conv and it < max_iter:
+            W, H, trace, it2, conv, rej2 = alternate(V, C, W, H, *args, max_iter - it, stats["cv2"],
+                                                     chunk_rows, trace=trace)
+            best = (W, H, trace, it + it2, conv, rej + rej2)
+    W, H, trace, it, conv, rej = best
+    pen = float(penalty(W, lam_a, mu_a).sum())
+    rms = float(np.sqrt(max(trace[-1] - pen, 0.0) / stats["count"]))
+    params = dict(k=k, lam=lam, mu=mu, lam_abs=lam_a, mu_abs=mu_a, var_V=stats["var_V"], tol=tol,
+                  max_iter=max_iter, init=init if isinstance(init, str) else "given", n_restarts=len(starts),
+                  restart_iters=restart_iters, kmeans_k=kmeans_k, h_step_rejected=rej,
+                  constraints=cons, weighted=C is not None)
+    return Factorization(W.astype(np.float32), H, [float(t) for t in trace], it, conv, method, params, rms)
+
+
+def acls(V, k, C=None, constraints=None, **kw):
+    """Alternating constrained least squares (Section 4.2.1): sacls with lam = mu = 0."""
+    return sacls(V, k, 0.0, 0.0, C=C, constraints=constraints, method="acls", **kw)
