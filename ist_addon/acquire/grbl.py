@@ -19,6 +19,12 @@ from dataclasses import dataclass
 from .axes import gcode_move
 from .errors import GantryAlarm, GantryDisconnected, GantryError, GantryTimeout
 
+try:    # pyserial's flush() calls tcdrain, which raises termios.error on a dead tty
+    from termios import error as _TermiosError
+except ImportError:     # Windows
+    class _TermiosError(Exception):
+        pass
+
 SOFT_RESET, STATUS, FEED_HOLD, CYCLE_START = b"\x18", b"?", b"!", b"~"
 BANNER = re.compile(r"^Grbl\s+(\S+)\s*\[.*\]")
 
@@ -140,7 +146,7 @@ class GrblClient:
         try:
             self.port.write(data)
             self.port.flush()
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, _TermiosError) as exc:
             raise GantryDisconnected(f"gantry port lost while writing ({exc})") from None
         self.log.append((">", data.decode("latin-1").strip() or repr(data)))
 
@@ -152,7 +158,7 @@ class GrblClient:
                                     f"for {waiting_for}")
             try:
                 chunk = self.port.read(max(1, self.port.in_waiting))
-            except (serial.SerialException, OSError) as exc:
+            except (serial.SerialException, OSError, _TermiosError) as exc:
                 raise GantryDisconnected(f"gantry port lost while waiting for {waiting_for} "
                                          f"({exc})") from None
             self._buf += chunk

@@ -1,0 +1,92 @@
+"""Camera triggers (shell command) and the pickup of new images from the incoming folder."""
+
+import threading
+import time
+
+import pytest
+
+from ist_addon.acquire.errors import AcquireError, TriggerError
+from ist_addon.acquire.trigger import (GcodeTrigger, Incoming, ShellTrigger, move_no_clobber,
+                                       parse_trigger)
+
+
+def test_parse_trigger():
+    t = parse_trigger("gcode:M8; G4 P0.2 ;M9", None, 3)
+    assert isinstance(t, GcodeTrigger) and t.blocks == ["M8", "G4 P0.2", "M9"]
+    assert isinstance(parse_trigger("shell:gphoto2 --trigger-capture", None, 3), ShellTrigger)
+    assert parse_trigger("gphoto2 --trigger-capture", None, 3).command == "gphoto2 --trigger-capture"
+    with pytest.raises(AcquireError, match="names no G-code block"):
+        parse_trigger("gcode: ; ", None, 3)
+    with pytest.raises(AcquireError, match="empty"):
+        parse_trigger("shell:", None, 3)
+
+
+def test_shell_trigger_timeout_kills_the_command(tmp_path):
+    flag = tmp_path / "late"
+    t = ShellTrigger(f"sleep 3; touch {flag}", timeout=0.3)
+    with pytest.raises(TriggerError, match=r"did not finish within 0.3 s and was killed"):
+        t.fire(0)
+    time.sleep(3.2)
+    assert not flag.exists()          # the whole process group was killed
+
+
+def test_shell_trigger_failure_reports_exit_code_and_stderr():
+    with pytest.raises(TriggerError, match=r"exit code 3: camera not found"):
+        ShellTrigger("echo camera not found >&2; exit 3").fire(7)
+
+
+def test_shell_trigger_gets_the_shot(tmp_path):
+    ShellTrigger(f"echo $IST_SHOT $IST_SHOT_NAME > {tmp_path}/s").fire(12)
+    assert (tmp_path / "s").read_text().split() == ["12", "shot_0012"]
+
+
+def test_pickup_waits_for_a_stable_size(tmp_path):
+    (tmp_path / "old.jpg").write_bytes(b"x" * 10)       # there before: ignored
+    inc = Incoming(tmp_path, stable_s=0.25, poll=0.01)
+    before = inc.snapshot()
+
+    def camera():
+        with open(tmp_path / "new.jpg", "wb") as f:
+            for _ in range(4):
+                f.write(b"y" * 1000)
+                f.flush()
+                time.sleep(0.1)
+    w = threading.Thread(target=camera)
+    w.start()
+    got = inc.wait_new(before, timeout=5)
+    size = got.stat().st_size
+    w.join()
+    assert got.name == "new.jpg" and size == 4000
+
+
+def test_pickup_ignores_partial_and_other_kinds_and_refuses_ambiguity(tmp_path):
+    inc = Incoming(tmp_path, pattern="*.exr", stable_s=0.05, poll=0.01)
+    before = inc.snapshot()
+    (tmp_path / "a.jpg").write_bytes(b"j")
+    (tmp_path / ".hidden.exr").write_bytes(b"h")
+    (tmp_path / "b.exr.part").write_bytes(b"p")
+    (tmp_path / "c.exr").write_bytes(b"c")
+    assert inc.wait_new(before, timeout=2).name == "c.exr"
+    (tmp_path / "d.exr").write_bytes(b"d")
+    (tmp_path / "e.exr").write_bytes(b"e")
+    with pytest.raises(TriggerError, match=r"2 new files after one trigger \(d.exr, e.exr\)"):
+        inc.wait_new(inc.snapshot() | {}, timeout=0) if False else inc.wait_new(
+            {k: v for k, v in before.items()} | {"c.exr": inc.snapshot()["c.exr"]}, timeout=2)
+
+
+def test_pickup_timeout_message(tmp_path):
+    inc = Incoming(tmp_path, stable_s=0.05, poll=0.01)
+    with pytest.raises(TriggerError, match=f"{tmp_path}: no new image arrived within 0.2 s"):
+        inc.wait_new(inc.snapshot(), timeout=0.2)
+
+
+def test_move_never_overwrites(tmp_path):
+    src, dest = tmp_path / "a", tmp_path / "b"
+    src.write_bytes(b"new")
+    dest.write_bytes(b"old")
+    with pytest.raises(TriggerError, match="already exists"):
+        move_no_clobber(src, dest)
+    assert src.read_bytes() == b"new" and dest.read_bytes() == b"old"
+    dest.unlink()
+    move_no_clobber(src, dest)
+    assert dest.read_bytes() == b"new" and not src.exists()
