@@ -18,7 +18,7 @@ from .constraints import HConstraints
 from .kmeans import kmeans
 from .result import Factorization
 from .source import CHUNK_ROWS, array_chunks, as_array2d
-from .steps import HStats, WStep, h_step, penalty
+from .steps import HStats, WStep, h_step, penalty, scale_invariant, scale_step
 
 
 def as_rng(seed):
@@ -84,7 +84,8 @@ def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_RO
     """Run the alternation from a feasible (W, H). lam, mu absolute. Returns the state.
 
     The objective is recorded at the start (if `trace` is empty) and after every
-    half-step. Stops when an iteration lowers it by less than tol (relative).
+    half-step (and after the SACLS rescaling step, see steps.scale_step). Stops when an
+    iteration lowers it by less than tol (relative).
     """
     n, m = V.shape
     k = H.shape[0]
@@ -92,6 +93,7 @@ def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_RO
     trace = [] if trace is None else trace
     rejected = 0
     converged = False
+    rescale = (lam > 0 or mu > 0) and scale_invariant(cons)
     it = 0
     for it in range(1, max_iter + 1):
         ws = WStep(H, lam, mu, weighted)
@@ -112,6 +114,9 @@ def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_RO
         H, f_h, kept = h_step(stats, H, cons)
         rejected += kept
         trace.append(cv2 + 2.0 * f_h + pen)
+        if rescale:
+            W, H, pen2 = scale_step(W, H, lam, mu, cons)
+            trace.append(cv2 + 2.0 * f_h + pen2)
         if start - trace[-1] <= tol * max(abs(start), 1e-300):
             converged = True
             break

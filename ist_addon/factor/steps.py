@@ -175,3 +175,42 @@ def h_step(stats, H_old, cons):
     if f_new > f_old:
         return H_old, f_old, True
     return np.ascontiguousarray(Ht.T), f_new, False
+
+
+def scale_invariant(cons):
+    """True when the constraints allow H -> diag(1/t) H for any t > 0 (bounds 0..inf, homogeneous rows)."""
+    if not cons.plain_bounds:
+        return False
+    if cons.A is None:
+        return True
+    finite = lambda a: np.asarray(a)[np.isfinite(a)]
+    return not np.any(finite(cons.l)) and not np.any(finite(cons.u))
+
+
+def scale_step(W, H, lam, mu, cons, box=2.0):
+    """Exact rescaling W -> W diag(t), H -> diag(1/t) H (WH unchanged), t in [1/box, box].
+
+    Only the SACLS penalty (Eq. 4) depends on t; with j_r = argmax w_r fixed it is a
+    k-dim QP, so this step cannot increase the objective. It removes the slow drift
+    along the scale direction that the penalty otherwise needs many iterations to follow.
+    Energy (Eq. 6) bounds t_j >= sum_i H_ji dw_i. Returns W, H, new penalty.
+    """
+    k = H.shape[0]
+    jr = W.argmax(1)
+    sq = np.einsum("ij,ij->j", W, W)
+    top = np.bincount(jr, weights=W[np.arange(W.shape[0]), jr] ** 2, minlength=k)
+    Q = 2.0 * (lam * np.diag(sq - top) + mu * (W.T @ W))
+    q = 2.0 * mu * W.sum(0)
+    lb = np.full(k, 1.0 / box)
+    if cons.dw is not None:
+        lb = np.maximum(lb, cons.energy(H))
+    ub = np.maximum(np.full(k, box), lb)
+    t = solve_qp(Q, q, lb=lb, ub=ub)
+    t = np.clip(t, lb, ub)
+    t = np.where(H.max(1) > 0, t, 1.0)
+    W2 = W * t[None, :]
+    p_old = float(penalty(W, lam, mu).sum())
+    p_new = float(penalty(W2, lam, mu).sum())
+    if p_new > p_old:
+        return W, H, p_old
+    return W2, H / t[:, None], p_new

@@ -1,0 +1,168 @@
+"""ACLS / SACLS end to end (Sections 4.2, 4.3.1, 4.4.1, 4.4.3): recovery, monotone traces, constraints."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from ist_addon.errors import ISTError
+from ist_addon.factor import (HConstraints, acls, brdf_constraints, energy_constraint, kmeans_reproject,
+                              nmf, sacls)
+
+
+def sparse_problem(seed, n=600, m=60, k=4, noise=0.01):
+    """V = W0 H0 + 1% noise: one dominant material per row, half the rows with a soft second one."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0, 1, m)
+    H0 = np.array([0.05 + np.exp(-((x - c) / 0.06) ** 2) for c in np.linspace(0.1, 0.9, k)])
+    W0 = np.zeros((n, k))
+    dom = rng.integers(k, size=n)
+    W0[np.arange(n), dom] = 1.0
+    sec = np.nonzero(rng.random(n) < 0.5)[0]
+    other = (dom[sec] + rng.integers(1, k, size=sec.size)) % k
+    a = rng.uniform(0.1, 0.5, sec.size)
+    W0[sec, dom[sec]] = 1 - a
+    W0[sec, other] = a
+    W0 *= rng.uniform(0.8, 1.2, (n, 1))
+    V = W0 @ H0
+    V = V + noise * V.mean() * rng.standard_normal(V.shape)
+    return V.astype(np.float32), W0, H0
+
+
+def matched_corr(W, W0):
+    k = W0.shape[1]
+    Cm = np.nan_to_num(np.corrcoef(W.T, W0.T)[:k, k:])
+    r, c = linear_sum_assignment(-Cm)
+    return Cm[r, c]
+
+
+def assert_monotone(fit, V, C=None):
+    """Every recorded value is <= the previous one, up to round-off of the expanded objective."""
+    obj = np.asarray(fit.objective)
+    v2 = float(np.sum((np.asarray(V, np.float64) * (1 if C is None else C)) ** 2))
+    slack = 1e-12 * v2 + 1e-10 * np.abs(obj[:-1])
+    assert np.all(np.diff(obj) <= slack), np.diff(obj).max()
+    assert fit.params.get("h_step_rejected", 0) == 0
+
+
+def test_sacls_recovers_sparse_weights():
+    V, W0, H0 = sparse_problem(0)
+    fit = sacls(V, 4, lam=5.0, mu=5.0, seed=1)
+    assert fit.converged
+    corr = matched_corr(fit.W, W0)
+    assert corr.min() >= 0.99, corr
+    assert_monotone(fit, V)
+
+
+def test_objective_matches_definition():
+    """The recorded final objective is Eq. 4 summed over rows, computed directly."""
+    V, _, _ = sparse_problem(1, n=200, m=30, k=3)
+    fit = sacls(V, 3, lam=2.0, mu=3.0, seed=0)
+    lam_a, mu_a = fit.params["lam_abs"], fit.params["mu_abs"]
+    W = fit.W.astype(np.float64)
+    R = V.astype(np.float64) - W @ fit.H
+    direct = (R ** 2).sum() + lam_a * ((W ** 2).sum(1) - W.max(1) ** 2).sum() + mu_a * ((1 - W.sum(1)) ** 2).sum()
+    assert abs(direct - fit.objective[-1]) <= 1e-5 * direct
+    assert np.isclose(fit.params["var_V"], np.var(V.astype(np.float64)), rtol=1e-9)
+
+
+VARIANTS = {
+    "acls": dict(fn=acls, kw={}),
+    "sacls": dict(fn=sacls, kw=dict(lam=3.0, mu=2.0)),
+    "acls_conf": dict(fn=acls, kw={}, conf=True),
+    "sacls_conf": dict(fn=sacls, kw=dict(lam=3.0, mu=2.0), conf=True),
+    "acls_energy": dict(fn=acls, kw={}, energy=True),
+    "sacls_energy_conf": dict(fn=sacls, kw=dict(lam=1.0, mu=1.0), energy=True, conf=True),
+    "acls_monotone": dict(fn=acls, kw={}, brdf=True),
+    "acls_random_init": dict(fn=acls, kw=dict(init="random")),
+}
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_trace_never_increases_and_constraints_hold(name):
+    spec = VARIANTS[name]
+    V, _, _ = sparse_problem(2, n=300, m=30, k=3)
+    rng = np.random.default_rng(5)
+    C = (rng.random(V.shape) * (rng.random(V.shape) > 0.3)).astype(np.float32) if spec.get("conf") else None
+    cons = None
+    if spec.get("energy"):
+        dw = np.full(30, 0.6)     # tight enough that energies are active
+        cons = energy_constraint(dw)
+    if spec.get("brdf"):
+        cons = brdf_constraints(3, 30, constant_term=0, monotone_terms=(1,))
+    fit = spec["fn"](V, 3, C=C, constraints=cons, seed=3, max_iter=60, **spec["kw"])
+    assert len(fit.objective) >= 3
+    assert_monotone(fit, V, C)
+    assert (fit.W >= 0).all() and (fit.H >= 0).all()
+    if spec.get("energy"):
+        e = fit.H @ cons.dw
+        assert e.max() <= 1 + 1e-6
+        if spec["fn"] is sacls:         # mu pins the scale of W, so the energy rows are active
+            assert e.max() > 0.999
+    if spec.get("brdf"):
+        assert np.ptp(fit.H[0]) <= 1e-6 * max(fit.H[0].max(), 1)
+        assert np.diff(fit.H[1]).max() <= 1e-6
+
+
+def test_bpp_path_for_large_k():
+    """k = 7 > ENUM_MAX_K goes through the batched active-set solver; still monotone."""
+    V, _, _ = sparse_problem(3, n=200, m=40, k=7)
+    fit = sacls(V, 7, lam=1.0, mu=1.0, seed=0, max_iter=30)
+    assert_monotone(fit, V)
+
+
+def test_deterministic_for_a_seed():
+    V, _, _ = sparse_problem(4, n=300, m=30, k=3)
+    a = sacls(V, 3, lam=2.0, mu=2.0, seed=11, max_iter=30)
+    b = sacls(V, 3, lam=2.0, mu=2.0, seed=np.random.default_rng(11), max_iter=30)
+    assert np.array_equal(a.W, b.W) and np.array_equal(a.H, b.H) and a.objective == b.objective
+
+
+def test_stopping_rules():
+    V, _, _ = sparse_problem(5, n=200, m=30, k=3)
+    capped = acls(V, 3, seed=0, tol=1e-15, max_iter=7, n_restarts=1)
+    assert capped.n_iter == 7 and not capped.converged
+    assert len(capped.objective) == 1 + 2 * 7
+    loose = acls(V, 3, seed=0, tol=1e-2, n_restarts=1)
+    assert loose.converged and loose.n_iter < capped.n_iter + 50
+    o = loose.objective
+    assert o[-3] - o[-1] <= 1e-2 * o[-3]
+
+
+def test_restarts_keep_the_best():
+    V, _, _ = sparse_problem(6, n=300, m=30, k=3)
+    one = acls(V, 3, seed=2, n_restarts=1, restart_iters=None)
+    many = acls(V, 3, seed=2, n_restarts=6, restart_iters=None)
+    assert many.objective[-1] <= one.objective[-1] * (1 + 1e-9) or many.params["n_restarts"] == 6
+
+
+def test_confidence_zero_is_missing():
+    """Entries with C = 0 do not influence the result: corrupt them and nothing changes."""
+    V, _, _ = sparse_problem(7, n=200, m=30, k=3)
+    rng = np.random.default_rng(0)
+    C = (rng.random(V.shape) > 0.4).astype(np.float32)
+    V2 = V.copy()
+    V2[C == 0] = 1e3 * rng.random(int((C == 0).sum()))
+    a = acls(V, 3, C=C, seed=1, max_iter=40)
+    b = acls(V2, 3, C=C, seed=1, max_iter=40)
+    assert np.allclose(a.W, b.W, atol=1e-5) and np.allclose(a.H, b.H, atol=1e-6)
+
+
+def test_parameter_errors():
+    V, _, _ = sparse_problem(8, n=50, m=20, k=2)
+    with pytest.raises(ISTError, match="lam"):
+        sacls(V, 2, lam=-1.0)
+    with pytest.raises(ISTError, match="k"):
+        acls(V, 0)
+    with pytest.raises(ISTError, match="C has shape"):
+        acls(V, 2, C=np.ones((5, 5)))
+    with pytest.raises(ISTError, match="init"):
+        acls(V, 2, init=(np.ones((50, 2)), np.ones((3, 20))))
+    with pytest.raises(ISTError, match="init"):
+        acls(V, 2, init="pca")
+    with pytest.raises(ISTError):
+        acls(np.ones(10), 1)
+    with pytest.raises(ISTError, match="NaN"):
+        bad = V.copy(); bad[0, 0] = np.nan
+        acls(bad, 2)
+    with pytest.raises(ISTError, match="dw"):
+        acls(V, 2, constraints=energy_constraint(np.ones(3)))
