@@ -41,7 +41,7 @@ def _tap_offsets(ndim, radius):
 
 
 def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5,
-          radius=1, order=1, ridge=0.25):
+          radius=1, order=1, ridge=0.01):
     """Gaussian splat of scattered samples onto the finest grid level.
 
     coords (N, D) fractional cell coordinates; values, weights (N, C); tex (N,) texel
@@ -191,7 +191,7 @@ def push_pull(W, V, shape, w_full=1.0):
 
 
 def resample(grid, wi, wo, f_r, conf, tex=None, n_tex=1, sigma=0.5, radius=1, w_full=1.0,
-             order=1, ridge=0.25):
+             order=1, ridge=0.01):
     """Scattered (wi, wo, f_r, conf) samples -> grid values and confidence per texel.
 
     wi, wo (N, 3) in the local frame; f_r, conf (N, 3); tex (N,) texel ids.  Returns

@@ -1,0 +1,331 @@
+"""Synthetic ist-capture v1 generator with ground truth (CAPTURE_FORMAT.md).
+
+An SVBRDF S(u, v, wi, wo) = sum_t T_t(u, v) rho_t(wi, wo) (Tree 1, Section 3) with
+analytic basis BRDFs (brdf.py), optional normal and tangent maps (Tree 3, Section 5),
+is rendered under a plan of lights and cameras (plan.py) into rectified images:
+
+    pixel = f_r(R wi, R wo) * E * max(0, n . wi)
+
+R the per-texel frame (tangent, bitangent, normal), E = light_intensity (distant) or
+I / r^2 (point light).  For a flat sample n = +z and this is exactly the pixel model of
+CAPTURE_FORMAT.md; with a normal map the cosine is the shading normal's, as a real
+embossed surface would show, so the importer's f_r = pixel / (E cos theta_i) is the
+SVBRDF seen in the geometric frame (what Section 5 must explain with normals).
+
+Then, optionally, seeded Gaussian noise (sigma = noise * (value + 0.01)) and a random
+sub-pixel misregistration per image (bilinear resampling by a shift uniform in
+[-m, m] pixels on each axis).  Outputs:
+
+    capture.json, images/NNNN.exr|png, [mask.png],
+    truth/masks/00.exr ... (weight of each material), truth/normals.exr,
+    truth/tangents.exr, truth/materials.json (analytic parameters, plan, seed).
+
+Formats: 'exr' (float32, via imageio.write_exr), 'exr-half' (float16, half the disk),
+'png8' / 'png16' (sRGB-encoded, exposure chosen so the brightest ~1% of texels clip:
+those channels are saturated at the maximum code value, as in a real LDR capture).
+
+Atomicity: everything is written into a temporary sibling folder which is renamed
+into place at the end, so a crash never leaves a half capture; an existing non-empty
+output folder is refused unless force=True.  Determinism: all randomness comes from
+numpy Generators spawned from one SeedSequence(seed), so the same arguments and seed
+give a byte-identical capture.
+"""
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ISTError
+from ..rusink import to_frame
+from . import brdf
+from .masks import emboss_normals, make_masks, smooth_noise, swirl_tangents
+from .plan import hemisphere_plan
+
+FORMATS = ("exr", "exr-half", "png8", "png16")
+
+PRESETS = {
+    "tiny": dict(size=(16, 16), n_images=24, materials=["red_paper", "gold_foil"],
+                 mask_style="soft", noise=0.0, misregistration=0.0, fmt="exr"),
+    "demo": dict(size=(128, 128), n_images=200,
+                 materials=["red_paper", "gold_foil", "green_ink", "white_card"],
+                 mask_style="halftone", noise=0.01, misregistration=0.0, fmt="exr"),
+    "bench": dict(size=(512, 512), n_images=400,
+                  materials=["red_paper", "gold_foil", "white_card"],
+                  mask_style="soft", noise=0.01, misregistration=0.0, fmt="exr-half"),
+}
+
+SIZE_M = (0.10, 0.10)
+
+
+def _resolve(preset, **over):
+    if preset not in PRESETS:
+        raise ISTError(f"unknown synth preset {preset!r} (choose from {', '.join(PRESETS)})")
+    p = dict(PRESETS[preset])
+    p.update(normals=False, anisotropic=False, point_lights=False, sample_mask="none",
+             emboss=0.0015)
+    p.update({k: v for k, v in over.items() if v is not None})
+    W, H = (p["size"], p["size"]) if np.isscalar(p["size"]) else tuple(p["size"])
+    p["size"] = (int(W), int(H))
+    if p["fmt"] not in FORMATS:
+        raise ISTError(f"unknown synth format {p['fmt']!r} (choose from {', '.join(FORMATS)})")
+    if int(p["n_images"]) < 1 or min(p["size"]) < 2:
+        raise ISTError("synth needs at least one image of at least 2x2 texels")
+    mats = []
+    for m in p["materials"]:
+        if isinstance(m, str):
+            if m not in brdf.LIBRARY:
+                raise ISTError(f"unknown material {m!r} (library: {', '.join(brdf.LIBRARY)})")
+            m = brdf.LIBRARY[m]
+        mats.append(json.loads(json.dumps(m)))
+    if p["anisotropic"] and not any(not brdf.is_isotropic(m) for m in mats):
+        mats[-1] = json.loads(json.dumps(brdf.LIBRARY["brushed_metal"]))
+    p["materials"] = mats
+    return p
+
+
+def _prepare_out(out_dir, force):
+    out = Path(os.path.abspath(Path(out_dir).expanduser()))
+    if out.exists():
+        if not out.is_dir():
+            raise ISTError(f"{out}: exists and is not a folder; choose another --out")
+        if any(out.iterdir()) and not force:
+            raise ISTError(f"{out}: folder exists and is not empty; refusing to overwrite it "
+                           "(pass --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _write_half_exr(path, a):
+    import OpenEXR
+    a = np.ascontiguousarray(np.asarray(a, dtype=np.float16))
+    channels = {"RGB": a} if a.ndim == 3 else {"Y": a}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    tmp = str(path) + ".part"
+    with OpenEXR.File(header, channels) as f:
+        f.write(tmp)
+    os.replace(tmp, path)
+
+
+def _write_image(path, rgb, fmt):
+    """Write one linear image; return the exposure to put in the manifest."""
+    from ..imageio import linear_to_srgb, write_exr, write_png
+    if fmt == "exr":
+        write_exr(path, rgb)
+        return 1.0
+    if fmt == "exr-half":
+        _write_half_exr(path, np.minimum(rgb, 65000.0))
+        return 1.0
+    top = float(np.percentile(rgb, 99.0))
+    exposure = 1.0 if top <= 0 else float(np.float32(0.98 / top))
+    code = linear_to_srgb(np.clip(rgb.astype(np.float64) * exposure, 0.0, 1.0))
+    write_png(path, code, bits=8 if fmt == "png8" else 16)
+    return exposure
+
+
+def _write_json(path, obj):
+    tmp = str(path) + ".part"
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(obj, f, indent=1)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def _vec(v):
+    return [float(x) for x in np.round(np.asarray(v, dtype=np.float64), 9)]
+
+
+def texel_positions(W, H, size_m=SIZE_M):
+    """(H, W, 3) texel centres in the sample frame (CAPTURE_FORMAT.md)."""
+    c = (np.arange(W) + 0.5) / W - 0.5
+    r = 0.5 - (np.arange(H) + 0.5) / H
+    pos = np.zeros((H, W, 3))
+    pos[..., 0] = c[None, :] * size_m[0]
+    pos[..., 1] = r[:, None] * size_m[1]
+    return pos
+
+
+def render(materials, weights, normals, tangents, wi, wo, E, uniform_frame):
+    """Linear radiance (H, W, 3) float64 of the SVBRDF for per-texel wi, wo, E (H, W, 3)."""
+    K, H, W = weights.shape
+    n = normals.reshape(-1, 3).astype(np.float64)
+    if uniform_frame:
+        wi_l = to_frame(wi.reshape(-1, 3)[:1], n[:1], tangents.reshape(-1, 3)[:1])
+        wo_l = to_frame(wo.reshape(-1, 3)[:1], n[:1], tangents.reshape(-1, 3)[:1])
+        f = np.zeros((H * W, 3))
+        for k, m in enumerate(materials):
+            f += weights[k].reshape(-1, 1) * brdf.eval_material(m, wi_l, wo_l)
+        cos = np.maximum(wi_l[0, 2], 0.0)
+    else:
+        t = tangents.reshape(-1, 3).astype(np.float64)
+        wi_f, wo_f = wi.reshape(-1, 3), wo.reshape(-1, 3)
+        wi_l = to_frame(wi_f, n, t)
+        wo_l = to_frame(wo_f, n, t)
+        f = np.zeros((H * W, 3))
+        for k, m in enumerate(materials):
+            wk = weights[k].reshape(-1)
+            idx = np.nonzero(wk > 0)[0]
+            if len(idx):
+                f[idx] += wk[idx, None] * brdf.eval_material(m, wi_l[idx], wo_l[idx])
+        cos = np.maximum(wi_l[:, 2], 0.0)[:, None]
+    return (f * E.reshape(-1, 3) * cos).reshape(H, W, 3)
+
+
+def make_capture(out_dir, preset="demo", size=None, n_images=None, seed=0, fmt=None,
+                 normals=None, anisotropic=None, point_lights=None, noise=None,
+                 misregistration=None, mask_style=None, materials=None, sample_mask=None,
+                 force=False, progress=None):
+    """Write a synthetic ist-capture v1 folder with ground truth; return its Path.
+
+    size: int or (W, H); n_images; seed (same seed -> byte-identical capture);
+    fmt: 'exr' | 'exr-half' | 'png8' | 'png16'; normals: embossed normal map;
+    anisotropic: include the anisotropic Ward material and a swirling tangent field;
+    point_lights: point lights and a perspective (position) camera instead of distant
+    ones; noise: relative Gaussian noise; misregistration: max sub-pixel shift (px);
+    mask_style: 'soft' | 'hard' | 'halftone' | 'diffusion'; materials: names from
+    brdf.LIBRARY or material dicts; sample_mask: 'none' | 'disk' (writes mask.png);
+    progress: callback(done, total).  None means the preset's value.
+    """
+    p = _resolve(preset, size=size, n_images=n_images, fmt=fmt, normals=normals,
+                 anisotropic=anisotropic, point_lights=point_lights, noise=noise,
+                 misregistration=misregistration, mask_style=mask_style, materials=materials,
+                 sample_mask=sample_mask)
+    out = _prepare_out(out_dir, force)
+    W, H = p["size"]
+    n_img = int(p["n_images"])
+    ss = np.random.SeedSequence(int(seed))
+    rng_plan, rng_mask, rng_geo, rng_noise = (np.random.default_rng(s) for s in ss.spawn(4))
+    mats = p["materials"]
+    K = len(mats)
+
+    weights = make_masks((H, W), K, rng_mask, p["mask_style"])
+    if p["normals"]:
+        # embossed: the foil/ink regions (first non-paper materials) are raised, plus grain
+        relief = weights[1] if K > 1 else np.zeros((H, W), np.float32)
+        from scipy import ndimage
+        relief = ndimage.gaussian_filter(relief.astype(np.float64), 1.5)
+        height = p["emboss"] * SIZE_M[0] * (relief + 0.15 * smooth_noise((H, W), rng_geo, 3.0))
+        nmap = emboss_normals(height, SIZE_M)
+    else:
+        nmap = np.zeros((H, W, 3), np.float32)
+        nmap[..., 2] = 1
+    if p["anisotropic"]:
+        tmap = swirl_tangents(nmap, turns=0.5)
+    else:
+        tmap = np.zeros((H, W, 3), np.float32)
+        tmap[..., 0] = 1
+        if p["normals"]:
+            t = tmap.astype(np.float64)
+            nn = nmap.astype(np.float64)
+            t -= np.sum(t * nn, axis=-1, keepdims=True) * nn
+            tmap = (t / np.linalg.norm(t, axis=-1, keepdims=True)).astype(np.float32)
+    mask = np.ones((H, W), bool)
+    if p["sample_mask"] == "disk":
+        y, x = np.mgrid[0:H, 0:W]
+        mask = ((x + 0.5) / W - 0.5) ** 2 + ((y + 0.5) / H - 0.5) ** 2 <= 0.25
+    elif p["sample_mask"] != "none":
+        raise ISTError(f"unknown sample_mask {p['sample_mask']!r} (none, disk)")
+
+    lights, views = hemisphere_plan(n_img, rng_plan)
+    pos = texel_positions(W, H)
+    dist = 4.0 * max(SIZE_M)
+    uniform_frame = (not p["normals"]) and (not p["anisotropic"]) and (not p["point_lights"])
+    from .. import imageio as _imageio  # noqa: F401  (fail early if OIIO/OpenEXR are missing)
+
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    try:
+        (tmp / "images").mkdir()
+        (tmp / "truth" / "masks").mkdir(parents=True)
+        ext = "exr" if p["fmt"].startswith("exr") else "png"
+        entries = []
+        noise_rel = float(p["noise"])
+        mis = float(p["misregistration"])
+        for i in range(n_img):
+            if p["point_lights"]:
+                lpos = lights[i] * dist
+                cpos = views[i] * dist
+                dl = lpos[None, None] - pos
+                rl = np.linalg.norm(dl, axis=-1, keepdims=True)
+                wi = dl / rl
+                dv = cpos[None, None] - pos
+                wo = dv / np.linalg.norm(dv, axis=-1, keepdims=True)
+                I = dist ** 2
+                E = np.broadcast_to(I / rl ** 2, (H, W, 3))
+                light = {"position": _vec(lpos)}
+                view = {"position": _vec(cpos)}
+                intensity = [I, I, I]
+            else:
+                wi = np.broadcast_to(lights[i], (H, W, 3))
+                wo = np.broadcast_to(views[i], (H, W, 3))
+                E = np.ones((H, W, 3))
+                light = {"direction": _vec(lights[i])}
+                view = {"direction": _vec(views[i])}
+                intensity = [1.0, 1.0, 1.0]
+            img = render(mats, weights, nmap, tmap, wi, wo, E, uniform_frame)
+            if noise_rel > 0:
+                img = img + rng_noise.standard_normal(img.shape) * noise_rel * (img + 0.01)
+            if mis > 0:
+                from scipy import ndimage
+                sh = rng_noise.uniform(-mis, mis, 2)
+                img = np.stack([ndimage.shift(img[..., c], sh, order=1, mode="nearest")
+                                for c in range(3)], axis=-1)
+            img = np.where(mask[..., None], np.maximum(img, 0.0), 0.0).astype(np.float32)
+            name = f"images/{i:04d}.{ext}"
+            exposure = _write_image(tmp / name, img, p["fmt"])
+            e = {"file": name, "light": light, "light_intensity": intensity, "view": view,
+                 "exposure": exposure}
+            entries.append(e)
+            if progress is not None:
+                progress(i + 1, n_img)
+        from ..imageio import write_exr, write_png
+        for k in range(K):
+            write_exr(tmp / "truth" / "masks" / f"{k:02d}.exr", weights[k])
+        write_exr(tmp / "truth" / "normals.exr", nmap)
+        write_exr(tmp / "truth" / "tangents.exr", tmap)
+        doc = {
+            "format": "ist-capture", "version": 1, "name": f"synthetic-{preset}",
+            "rectified": True, "size_m": list(SIZE_M),
+            "color_space": "srgb" if ext == "png" else "linear",
+            "images": entries,
+            "generator": {"tool": "ist_addon.synth", "preset": preset, "seed": int(seed)},
+        }
+        if p["sample_mask"] != "none":
+            write_png(tmp / "mask.png", mask.astype(np.uint8) * 255)
+            doc["mask"] = "mask.png"
+        truth = {
+            "materials": mats, "mask_style": p["mask_style"], "seed": int(seed),
+            "preset": preset, "size": [W, H], "n_images": n_img, "format": p["fmt"],
+            "normals": bool(p["normals"]), "anisotropic": bool(p["anisotropic"]),
+            "point_lights": bool(p["point_lights"]), "noise": noise_rel,
+            "misregistration": mis, "sample_mask": p["sample_mask"],
+            "masks": [f"masks/{k:02d}.exr" for k in range(K)],
+            "pixel_model": "pixel = sum_k w_k f_k(R wi, R wo) * E * max(0, n.wi)",
+        }
+        _write_json(tmp / "truth" / "materials.json", truth)
+        _write_json(tmp / "capture.json", doc)
+        _commit_folder(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _commit_folder(tmp, out):
+    """Rename the finished temporary folder into place (replacing an old one last)."""
+    old = None
+    if out.exists():
+        old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
+        os.rmdir(old)
+        os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except BaseException:
+        if old is not None:
+            os.rename(old, out)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

@@ -1,0 +1,155 @@
+"""Push-pull resampling onto the angular grids (Section 4.4.1)."""
+
+import numpy as np
+import pytest
+
+from ist_addon.grid import AnisoGrid, IsoGrid
+from ist_addon.pushpull import push_pull, resample, splat
+from ist_addon.synth import brdf
+from ist_addon.synth.plan import hemisphere_plan
+
+
+def _relrms(est, truth):
+    return float(np.sqrt(np.sum((est - truth) ** 2) / np.sum(truth ** 2)))
+
+
+MATERIALS = {
+    "metal GGX a=0.2 F0=0.9 + Lambert": [
+        {"type": "lambert", "albedo": [0.5, 0.3, 0.2]},
+        {"type": "ggx", "alpha": 0.2, "F0": [0.9, 0.7, 0.4]}],
+    "dielectric GGX a=0.45 F0=0.04 + Lambert": [
+        {"type": "lambert", "albedo": [0.5, 0.3, 0.2]},
+        {"type": "ggx", "alpha": 0.45, "F0": [0.04, 0.04, 0.04]}],
+}
+
+
+@pytest.mark.parametrize("name", sorted(MATERIALS))
+def test_resampling_accuracy_against_analytic_brdf(name, capsys):
+    """4,000 scattered samples (45% near the mirror direction, 15% near back-scatter,
+    like a gantry capture) of GGX + Lambert, push-pull onto the 100x30x15 grid; cells
+    with confidence > 0.5 compared with the analytic value at the cell centres.
+
+    Gate: relative RMS (sqrt(sum err^2 / sum truth^2)) < 2% over those cells with
+    theta_d <= 60 deg.  Beyond that the Fresnel and 1/cos factors change by more than
+    ~5% across one 3-degree theta_d cell, which no estimator sampling a cell centre
+    from samples up to half a cell away can beat; the all-cells figure is printed and
+    reported too, and it must still be within 8%.
+    """
+    mat = {"lobes": MATERIALS[name]}
+    g = IsoGrid()
+    rng = np.random.default_rng(0)
+    wi, wo = hemisphere_plan(4000, rng)
+    f = brdf.eval_material(mat, wi, wo)
+    V, C = resample(g, wi, wo, f, np.ones_like(f))
+    cwi, cwo = g.centre_dirs()
+    truth = brdf.eval_material(mat, cwi, cwo)
+    m = C[0, :, 0] > 0.5
+    _, td, _ = g.centres()
+    lim = m & (td <= np.radians(60))
+    r_lim = _relrms(V[0][lim], truth[lim])
+    r_all = _relrms(V[0][m], truth[m])
+    per_cell = float(np.sqrt(np.mean(((V[0][m] - truth[m]) / truth[m]) ** 2)))
+    with capsys.disabled():
+        print(f"\n[resampling accuracy] {name}: {int(m.sum())} cells conf>0.5; relative RMS "
+              f"{100 * r_lim:.2f}% (theta_d<=60, {int(lim.sum())} cells), "
+              f"{100 * r_all:.2f}% (all), per-cell relative RMS {100 * per_cell:.2f}%")
+    assert m.sum() > 3000
+    assert r_lim < 0.02
+    assert r_all < 0.08
+
+
+def test_constant_function_is_reproduced_everywhere_and_holes_are_filled():
+    g = IsoGrid(20, 10, 6)
+    rng = np.random.default_rng(1)
+    wi, wo = hemisphere_plan(300, rng)
+    f = np.tile([0.2, 0.4, 0.6], (300, 1))
+    V, C = resample(g, wi, wo, f, np.ones_like(f))
+    assert np.allclose(V, [0.2, 0.4, 0.6], atol=1e-5)        # pulled into every cell
+    assert (C == 0).any() and (C == 1).any()
+    assert C.min() >= 0 and C.max() <= 1
+
+
+def test_confidence_normalization_and_horizon():
+    g = IsoGrid(10, 6, 4)
+    th, td, pd = g.centres()
+    cwi, cwo = g.centre_dirs()
+    ok = g.horizon_ok()
+    k = int(np.nonzero(ok)[0][5])
+    # one exact sample at a cell centre: weight 1 -> confidence 1 (w_full = 1)
+    V, C = resample(g, cwi[k:k + 1], cwo[k:k + 1], np.ones((1, 3)), np.ones((1, 3)))
+    assert C[0, k, 0] == pytest.approx(1.0)
+    # w_full = 4: the same sample gives 1/4
+    V, C = resample(g, cwi[k:k + 1], cwo[k:k + 1], np.ones((1, 3)), np.ones((1, 3)), w_full=4)
+    assert C[0, k, 0] == pytest.approx(0.25)
+    # below-horizon cells always get confidence 0 even when splatted into
+    wi, wo = hemisphere_plan(2000, np.random.default_rng(2))
+    V, C = resample(g, wi, wo, np.ones((2000, 3)), np.ones((2000, 3)))
+    assert np.all(C[0, ~ok] == 0)
+    # a zero-confidence (saturated) sample contributes nothing
+    V, C = resample(g, cwi[k:k + 1], cwo[k:k + 1], np.ones((1, 3)), np.zeros((1, 3)))
+    assert np.all(C == 0) and np.all(V == 0)
+
+
+def test_first_order_splat_interpolates_a_linear_function():
+    """Samples around a cell of a function linear in the cell coordinates: order 1 gets
+    the centre value (up to the ridge), order 0 is biased by the uneven sampling."""
+    shape = (9, 9, 9)
+    rng = np.random.default_rng(3)
+    x = np.array([4.0, 4.0, 4.0]) + rng.uniform(-0.2, 0.9, (40, 3))   # mostly on one side
+    f = (1.0 + 0.3 * (x[:, 0] - 4) + 0.2 * (x[:, 1] - 4))[:, None]
+    W, V1 = splat(x, f, np.ones_like(f), shape, (False,) * 3, order=1, ridge=1e-4)
+    _, V0 = splat(x, f, np.ones_like(f), shape, (False,) * 3, order=0)
+    c = np.ravel_multi_index((4, 4, 4), shape)
+    assert V1[0, c, 0] == pytest.approx(1.0, abs=2e-3)
+    assert abs(V0[0, c, 0] - 1.0) > 0.05
+
+
+def test_vectorized_across_texels_equals_one_at_a_time():
+    g = IsoGrid(16, 8, 5)
+    rng = np.random.default_rng(4)
+    n, T = 500, 3
+    wi, wo = hemisphere_plan(n * T, rng)
+    f = rng.uniform(0.1, 1.0, (n * T, 3))
+    tex = np.repeat(np.arange(T), n)
+    V, C = resample(g, wi, wo, f, np.ones_like(f), tex=tex, n_tex=T)
+    for t in range(T):
+        s = slice(t * n, (t + 1) * n)
+        v1, c1 = resample(g, wi[s], wo[s], f[s], np.ones((n, 3)))
+        assert np.allclose(V[t], v1[0], atol=1e-6) and np.allclose(C[t], c1[0])
+
+
+def test_periodic_phi_d_wraps():
+    shape = (3, 3, 6)
+    x = np.array([[1.0, 1.0, 5.4]])       # near the upper edge of phi_d
+    W, _ = splat(x, np.ones((1, 1)), np.ones((1, 1)), shape, (False, False, True), order=0)
+    W = W.reshape(shape)
+    assert W[1, 1, 0] > 0                 # wrapped to the first phi_d cell
+    W2, _ = splat(x, np.ones((1, 1)), np.ones((1, 1)), shape, (False, False, False), order=0)
+    assert W2.reshape(shape)[1, 1, 0] == 0
+
+
+def test_push_pull_pyramid_on_anisotropic_grid():
+    """Paper's anisotropic grid (64x64 parabolic map x 30 x 15), Ward lobe, 4,000 samples."""
+    g = AnisoGrid()
+    rng = np.random.default_rng(5)
+    wi, wo = hemisphere_plan(4000, rng)
+    mat = {"lobes": [{"type": "lambert", "albedo": [0.4, 0.4, 0.4]},
+                     {"type": "ward", "rho_s": [0.3, 0.3, 0.3], "alpha_x": 0.3, "alpha_y": 0.5}]}
+    f = brdf.eval_material(mat, wi, wo)
+    V, C = resample(g, wi, wo, f, np.ones_like(f))
+    assert V.shape == (1, g.n_cells, 3)
+    assert np.all(np.isfinite(V)) and V.min() >= 0
+    cwi, cwo = g.centre_dirs()
+    truth = brdf.eval_material(mat, cwi, cwo)
+    m = C[0, :, 0] > 0.5
+    _, _, td, _ = g.centres()
+    lim = m & (td <= np.radians(60))
+    assert m.sum() > 3000
+    assert _relrms(V[0][lim], truth[lim]) < 0.02
+    assert _relrms(V[0][m], truth[m]) < 0.05
+
+
+def test_push_pull_without_any_sample_is_zero():
+    W = np.zeros((2, 60, 3))
+    V, C = push_pull(W, W, (5, 4, 3))
+    assert np.all(V == 0) and np.all(C == 0)
