@@ -133,20 +133,52 @@ def select_observations(capture, n_columns=50):
     return np.sort(sel)
 
 
+def _probe_texels(capture, n=3):
+    """Up to n x n texels spread over the sample (inside the mask when possible)."""
+    H, W = capture.height, capture.width
+    rr = np.unique(np.linspace(0, H - 1, n + 2)[1:-1].round().astype(int))
+    cc = np.unique(np.linspace(0, W - 1, n + 2)[1:-1].round().astype(int))
+    t = np.array([(r, c) for r in rr for c in cc])
+    inside = capture.mask[t[:, 0], t[:, 1]]
+    return t[inside] if inside.any() else t
+
+
 def select_cells(capture, grid, n_columns=50, sigma=0.5, w_full=1.0):
-    """Indices of ~n_columns grid cells that are densely observed (conf >= 0.5 at the
-    capture centre) and spread over (theta_h, theta_d, phi_d) (Section 4.4.2)."""
+    """Indices of ~n_columns grid cells that are densely observed and spread over
+    (theta_h, theta_d, phi_d) (Section 4.4.2).
+
+    Coverage is measured from the capture metadata alone (no pixels): the directions
+    every image gives at a 3 x 3 set of probe texels are splatted (order 0); a cell's
+    score is its mean clipped weight over the probes.  Candidates are the cells above
+    the horizon with score >= 0.5 (or, if fewer than n_columns, the best-scored ones);
+    farthest-point selection among them starts at the smallest theta_h.
+    """
+    from .geometry import directions, texel_positions
     from .pushpull import splat
-    wi, wo = _centre_dirs(capture)
+    probes = _probe_texels(capture)
+    pos = texel_positions(capture)[probes[:, 0], probes[:, 1]]
+    wis, wos, tex = [], [], []
+    for e in capture.entries:
+        wi, _ = directions(e.light, pos)
+        wo, _ = directions(e.view, pos)
+        wis.append(wi)
+        wos.append(wo)
+        tex.append(np.arange(len(probes)))
+    wi, wo, tex = np.concatenate(wis), np.concatenate(wos), np.concatenate(tex)
     ok = (wi[:, 2] > 0) & (wo[:, 2] > 0)
     if not ok.any():
         raise ISTError(f"{capture.path}: no image has both the light and the camera above the horizon")
     x = grid.coords(wi[ok], wo[ok])
-    W, _ = splat(x, np.ones((ok.sum(), 1)), np.ones((ok.sum(), 1)), grid.shape, grid.periodic,
+    one = np.ones((int(ok.sum()), 1))
+    W, _ = splat(x, one, one, grid.shape, grid.periodic, tex=tex[ok], n_tex=len(probes),
                  sigma=sigma, order=0)
-    good = np.nonzero((W[0, :, 0] / w_full >= 0.5) & grid.horizon_ok())[0]
+    score = np.minimum(W[:, :, 0] / w_full, 1.0).mean(axis=0) * grid.horizon_ok()
+    good = np.nonzero(score >= 0.5)[0]
+    if len(good) < n_columns:
+        order = np.argsort(-score, kind="stable")
+        good = np.sort(order[:max(n_columns, len(good))][score[order[:max(n_columns, len(good))]] > 0])
     if len(good) == 0:
-        good = np.nonzero((W[0, :, 0] > 0) & grid.horizon_ok())[0]
+        raise ISTError(f"{capture.path}: no grid cell is observed")
     feats = grid.features()[good]
     start = int(np.argmin(feats[:, 0]))
     return np.sort(good[farthest_point(feats, n_columns, start=start)])

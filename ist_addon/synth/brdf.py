@@ -118,8 +118,8 @@ LIBRARY = {
         {"type": "lambert", "albedo": [0.62, 0.08, 0.07]},
         {"type": "ggx", "alpha": 0.45, "F0": [0.04, 0.04, 0.04]}]},
     "gold_foil": {"name": "gold_foil", "lobes": [
-        {"type": "lambert", "albedo": [0.05, 0.04, 0.01]},
-        {"type": "ggx", "alpha": 0.12, "F0": [1.0, 0.76, 0.33]}]},
+        {"type": "lambert", "albedo": [0.03, 0.025, 0.01]},
+        {"type": "ggx", "alpha": 0.12, "F0": [0.92, 0.70, 0.30]}]},
     "green_ink": {"name": "green_ink", "lobes": [
         {"type": "lambert", "albedo": [0.08, 0.35, 0.12]},
         {"type": "ggx", "alpha": 0.25, "F0": [0.05, 0.05, 0.05]}]},

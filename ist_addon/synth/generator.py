@@ -67,7 +67,7 @@ def _resolve(preset, **over):
         raise ISTError(f"unknown synth preset {preset!r} (choose from {', '.join(PRESETS)})")
     p = dict(PRESETS[preset])
     p.update(normals=False, anisotropic=False, point_lights=False, sample_mask="none",
-             emboss=0.0015)
+             emboss=1.0)
     p.update({k: v for k, v in over.items() if v is not None})
     W, H = (p["size"], p["size"]) if np.isscalar(p["size"]) else tuple(p["size"])
     p["size"] = (int(W), int(H))
@@ -121,7 +121,7 @@ def _write_image(path, rgb, fmt):
         _write_half_exr(path, np.minimum(rgb, 65000.0))
         return 1.0
     top = float(np.percentile(rgb, 99.0))
-    exposure = 1.0 if top <= 0 else float(np.float32(0.98 / top))
+    exposure = 1.0 if top <= 0 else float(np.float32(1.0 / top))   # the top 1% clip
     code = linear_to_srgb(np.clip(rgb.astype(np.float64) * exposure, 0.0, 1.0))
     write_png(path, code, bits=8 if fmt == "png8" else 16)
     return exposure
@@ -208,7 +208,8 @@ def make_capture(out_dir, preset="demo", size=None, n_images=None, seed=0, fmt=N
         relief = weights[1] if K > 1 else np.zeros((H, W), np.float32)
         from scipy import ndimage
         relief = ndimage.gaussian_filter(relief.astype(np.float64), 1.5)
-        height = p["emboss"] * SIZE_M[0] * (relief + 0.15 * smooth_noise((H, W), rng_geo, 3.0))
+        # relief height in units of the texel pitch: edge slopes of about 0.27 * emboss
+        height = p["emboss"] * (SIZE_M[0] / W) * (relief + 0.15 * smooth_noise((H, W), rng_geo, 3.0))
         nmap = emboss_normals(height, SIZE_M)
     else:
         nmap = np.zeros((H, W, 3), np.float32)
