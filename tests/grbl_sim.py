@@ -85,6 +85,7 @@ class GrblSim:
         self._muted = False
         self._reports = 0
         self._camera_threads = []
+        self._camera_off_once = False
         self._stop = False
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
@@ -390,7 +391,7 @@ class GrblSim:
     def _fire(self):
         pos = self._position().copy()
         self.fired.append(pos)
-        if getattr(self, "_camera_off_once", False):
+        if self._camera_off_once:
             self._camera_off_once = False
             return
         n = len(self.fired)

@@ -322,3 +322,54 @@ def test_shell_trigger_tethering_tool(rig):
     assert [e["shot"] for e in man["images"]] == list(range(6))
     for e in man["images"]:
         assert read_pixels(rig["out"] / e["file"])[0, 0, 0] == e["shot"]
+
+
+def test_cancel_with_ctrl_c_holds_and_resets_then_resume(rig):
+    """SIGINT to the CLI mid-plan: feed hold then soft reset, exit 130, a whole manifest;
+    the resume takes exactly the missing shots."""
+    import signal
+    with GrblSim(rig["incoming"], speed=300.0) as sim:       # slow moves: a cancel lands mid-plan
+        proc = subprocess.Popen([sys.executable, "-m", "ist_addon", "capture", *argv(rig, sim.port)],
+                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        m = rig["out"] / "capture.json"
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not (m.exists() and len(shots_done(rig)) >= 2):
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err
+        assert "interrupted" in err and "Traceback" not in err
+        i = max(k for k, b in enumerate(sim.realtime) if b == b"!")
+        assert b"\x18" in sim.realtime[i:]                   # reset after the hold
+        done = shots_done(rig)
+        assert 2 <= len(done) < 6 and done == list(range(len(done)))
+        # the shot in progress at the cancel: not yet triggered (shot again), its photo
+        # still in incoming (shot again; the stray file is left alone), or its photo
+        # already in images/ (adopted, not shot again)
+        orphans = [p for p in (rig["out"] / "images").iterdir()
+                   if int(p.stem.split("_")[1]) not in done]
+        assert len(orphans) <= 1
+        n_fired = len(sim.fired)
+        rc, msg = run_capture(argv(rig, sim.port))
+        assert rc == 0, msg
+        assert len(sim.fired) - n_fired == 6 - len(done) - len(orphans)
+        assert len(list(rig["incoming"].iterdir())) <= 1
+    check_complete(rig)
+
+
+def test_no_home_and_feed_moves(rig):
+    with GrblSim(rig["incoming"], require_homing=False) as sim:
+        rc, msg = run_capture(argv(rig, sim.port, TRIGGER, "--no-home", "--feed", "60000"))
+        assert rc == 0, msg
+        assert "$H" not in sim.lines
+        moves = [l for l in sim.lines if l.startswith("G90 G")]
+        assert len(moves) == 6 and all(l.startswith("G90 G1 ") and l.endswith(" F60000") for l in moves)
+    check_complete(rig)
+
+
+def test_homing_disabled_is_explained(rig):
+    with GrblSim(rig["incoming"]) as sim:
+        sim.inject("error", r"^\$H", code=5)
+        rc, msg = run_capture(argv(rig, sim.port))
+    assert rc == 2 and "before the first shot" in msg
+    assert "error:5" in msg and "homing cycle is not enabled" in msg and "--no-home" in msg

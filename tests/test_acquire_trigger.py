@@ -23,10 +23,10 @@ def test_parse_trigger():
 
 def test_shell_trigger_timeout_kills_the_command(tmp_path):
     flag = tmp_path / "late"
-    t = ShellTrigger(f"sleep 3; touch {flag}", timeout=0.3)
-    with pytest.raises(TriggerError, match=r"did not finish within 0.3 s and was killed"):
+    t = ShellTrigger(f"sleep 1; touch {flag}", timeout=0.2)
+    with pytest.raises(TriggerError, match=r"did not finish within 0.2 s and was killed"):
         t.fire(0)
-    time.sleep(3.2)
+    time.sleep(1.3)
     assert not flag.exists()          # the whole process group was killed
 
 
@@ -67,11 +67,11 @@ def test_pickup_ignores_partial_and_other_kinds_and_refuses_ambiguity(tmp_path):
     (tmp_path / "b.exr.part").write_bytes(b"p")
     (tmp_path / "c.exr").write_bytes(b"c")
     assert inc.wait_new(before, timeout=2).name == "c.exr"
+    before = inc.snapshot()                 # c.exr is now an old file
     (tmp_path / "d.exr").write_bytes(b"d")
     (tmp_path / "e.exr").write_bytes(b"e")
     with pytest.raises(TriggerError, match=r"2 new files after one trigger \(d.exr, e.exr\)"):
-        inc.wait_new(inc.snapshot() | {}, timeout=0) if False else inc.wait_new(
-            {k: v for k, v in before.items()} | {"c.exr": inc.snapshot()["c.exr"]}, timeout=2)
+        inc.wait_new(before, timeout=2)
 
 
 def test_pickup_timeout_message(tmp_path):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from .axes import DEFAULT_MAP, AxisMap
 from .errors import AcquireError, GantryError
-from .grbl import GrblClient
+from .grbl import GrblClient, GrblCommandError
 from .plan import load_plan
 from .run import CaptureFault, CaptureFolder, run_shots
 from .trigger import Incoming, parse_trigger
@@ -79,14 +79,22 @@ def run(args):
         try:
             st = gantry.connect()
             if not args.no_home:
-                gantry.home(args.home_timeout)
+                try:
+                    gantry.home(args.home_timeout)
+                except GrblCommandError as exc:
+                    if exc.code == 5:
+                        raise GantryError(f"{exc}; pass --no-home for a rig without homing") from None
+                    raise
             elif st.base == "Alarm":
                 raise GantryError("the gantry is in the Alarm state after reset; home it ($H) "
                                   "or run without --no-home")
             gantry.setup()
+        except KeyboardInterrupt:
+            gantry.stop()
+            raise
         except GantryError as exc:
             raise CaptureFault(f"{args.port}: before the first shot: {exc}. Gantry: "
-                               f"{gantry.stop(min(2.0, args.timeout))}") from None
+                               f"{gantry.stop()}") from None
         run_shots(folder, gantry, trigger, incoming, axis_map, args.feed, args.move_timeout,
                   args.image_timeout, progress=print)
     finally:

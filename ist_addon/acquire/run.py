@@ -12,6 +12,10 @@ new, stable file -> move it (atomic, no-clobber) to images/shot_NNNN<ext> -> rew
 capture.json. A fault at any step leaves either no image for the shot (it is shot again
 on resume) or a complete image in images/ that capture.json does not name yet.
 
+"rectified" is written true, as v1 requires: the rig must deliver images registered
+on the sample plane (a fixed telecentric camera, or a tethering step that reprojects);
+raw perspective photographs from a moving camera need rectification before use.
+
 Resume (the same command again): the plan must have the same hash as plan.json, else it
 is refused. Entries of capture.json are kept. An image images/shot_NNNN.* that the
 manifest lacks is ADOPTED, not re-shot: it reached that name only by an atomic rename
