@@ -52,19 +52,19 @@ def check_diligent(folder, check):
     fine = 0
     n_in = 0
     f_max = 0.0
+    rows = np.flatnonzero(cap.mask.any(axis=1))
+    ball_rows = slice(int(rows[0]), int(rows[-1]) + 1)       # observe only where the ball is
     for e in cap.entries:
         rgb, valid = read_image(cap, e)
-        codes = np.rint(rgb.astype(np.float64) * 65535.0)
-        raw_max = max(raw_max, int(codes.max()))
+        raw_max = max(raw_max, int(round(float(rgb.max()) * 65535)))
         n_sat += int(valid.size - np.count_nonzero(valid))
-        n_at_max += int(np.count_nonzero(codes == 65535))
-        inside = codes[cap.mask]
+        n_at_max += int(np.count_nonzero(rgb == 1.0))       # code 65535 / 65535
+        inside = np.rint(rgb[cap.mask].astype(np.float64) * 65535.0)
         # 8-bit data scaled to 16 bits would only hold multiples of 257.
         fine += int(np.count_nonzero(inside % 257 != 0))
         n_in += inside.size
-        for rs in row_blocks(cap):
-            ob = observe(cap, e, rgb, valid, rows=rs)
-            f_max = max(f_max, float(ob.f_r.max()))
+        ob = observe(cap, e, rgb, valid, rows=ball_rows)
+        f_max = max(f_max, float(ob.f_r.max()))
     check(raw_max == 65535, f"maximum raw value {raw_max} (expected 65535: 16-bit range intact)")
     check(fine / n_in > 0.9, f"{100 * fine / n_in:.1f}% of the in-mask codes are not multiples of 257 "
                              "(16-bit precision, not 8-bit upscaled)")
