@@ -145,8 +145,9 @@ def _intensity(value, file, label, what="light_intensity"):
     if _is_number(value):
         value = [value] * 3
     a = _finite_vec(value)
-    if a is None or np.any(a <= 0):
-        raise CaptureError(file, f"{what} {_show(value)} must be 3 finite positive numbers (RGB)", label)
+    if a is None or np.any(a < 0) or not np.any(a > 0):
+        raise CaptureError(file, f"{what} {_show(value)} must be 3 finite numbers >= 0, not all 0 "
+                                 "(RGB)", label)
     return a
 
 

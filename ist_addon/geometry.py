@@ -82,7 +82,7 @@ def directions(emitter, positions):
 def observe(capture, entry, rgb, valid, rows=None, normals=None):
     """Reflectance samples f_r = pixel / (E cos theta_i) of one image (CAPTURE_FORMAT.md,
     "Pixel model"), with confidence 0 where saturated, where the light or the camera is
-    below the horizon (cos <= 0), or outside the mask.
+    below the horizon (cos <= 0), outside the mask, or in a channel the light does not emit.
 
     rgb, valid: the whole image (H,W,3) from capture.read_image, or just the `rows` block.
     normals: optional (N,3) per-texel normals; cosines are then measured from them
@@ -114,9 +114,10 @@ def observe(capture, entry, rgb, valid, rows=None, normals=None):
     I = np.asarray(entry.intensity, dtype=np.float64)
     E = np.broadcast_to(I, (N, 3)) if r is None else I[None, :] / (r * r)[:, None]
     lit = (cos_i > 0) & (cos_o > 0)
-    ok = valid.reshape(N, 3) & lit[:, None] & capture.mask[rs].reshape(N, 1)
+    # A colour channel the light does not emit (E = 0) carries no information either.
+    ok = valid.reshape(N, 3) & lit[:, None] & capture.mask[rs].reshape(N, 1) & (E > 0)
     pixel = rgb.reshape(N, 3)
-    denom = (E * np.where(lit, cos_i, 1.0)[:, None]).astype(np.float32)
+    denom = (np.where(E > 0, E, 1.0) * np.where(lit, cos_i, 1.0)[:, None]).astype(np.float32)
     f_r = np.where(ok, pixel / denom, np.float32(0)).astype(np.float32)
     return Observation(
         rows=rs,

@@ -152,7 +152,9 @@ CASES = {
     "bad_exposure": (lambda d: write_capture(d, entries=_entries(exposure=0)),
                      ["capture.json", "entry 1", "exposure 0"]),
     "bad_intensity": (lambda d: write_capture(d, entries=_entries(light_intensity=[1, -1, 1])),
-                      ["capture.json", "entry 1", "light_intensity"]),
+                      ["capture.json", "entry 1", "light_intensity [1, -1, 1]"]),
+    "zero_intensity": (lambda d: write_capture(d, entries=_entries(light_intensity=[0, 0, 0])),
+                       ["capture.json", "entry 1", "light_intensity [0, 0, 0]", "not all 0"]),
     "no_light": (lambda d: write_capture(d, entries=_entries(light=None)),
                  ["capture.json", "entry 1 (images/0001.exr)", "missing 'light'"]),
 }

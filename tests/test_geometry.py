@@ -172,3 +172,14 @@ def test_theta_i_from_plus_z(tmp_path):
     for i, e in enumerate(cap.entries):
         ob = observe(cap, e, rgb, np.ones_like(rgb, bool))
         assert float(ob.cos_i[0]) == pytest.approx(math.cos(math.radians(10 + 20 * i)), rel=1e-6)
+
+
+def test_coloured_light_zero_channel(tmp_path):
+    es = default_entries(n=1)
+    es[0]["light_intensity"] = [2.0, 0.0, 1.0]
+    cap = _cap(tmp_path, es)
+    rgb = np.full((2, 4, 3), 0.5, np.float32)
+    ob = observe(cap, cap.entries[0], rgb, np.ones_like(rgb, bool))
+    assert ob.conf[:, 1].max() == 0 and ob.conf[:, [0, 2]].min() == 1
+    assert np.isfinite(ob.f_r).all() and ob.f_r[:, 1].max() == 0
+    np.testing.assert_allclose(ob.f_r[:, 2], 0.5 / ob.cos_i, rtol=1e-6)
