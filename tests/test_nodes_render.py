@@ -26,14 +26,15 @@ from ist_addon.istfile import load_tree, save_tree  # noqa: E402
 from ist_addon.tree import Basis, Leaf, ShadeTree, Term  # noqa: E402
 
 pytestmark = pytest.mark.blender
-# Sun rotations (Euler XYZ, degrees): none axis-aligned, theta_i between ~20 and ~50 deg.
-LIGHTS = [(20.0, 10.0, 30.0), (-35.0, 15.0, -60.0), (30.0, -40.0, 120.0)]
+# Sun rotations (Euler XYZ, degrees), none axis-aligned: theta_i ~ 7 deg (near the
+# specular peak, small theta_h on the warped axis), ~38 deg and ~49 deg.
+LIGHTS = [(6.0, 4.0, 30.0), (-35.0, 15.0, -60.0), (30.0, -40.0, 120.0)]
 TOL = 0.02
 
 
 # ------------------------------------------------------------------ trees and figures
 
-def make_tree(level="1d", K=3, H=16, W=16, normals=False, seed=0):
+def make_tree(level="1d", K=3, H=16, W=16, normals=False, rgb_weights=False, seed=0):
     """Trees like tests/test_tree_io.make_tree: 1D curves (RGB, HSV, scalar, periodic,
     warped theta_h) or 2D maps (theta_d x phi_d, a parabolic w_h map, a non-uniform axis)."""
     rng = np.random.default_rng(seed)
@@ -65,7 +66,7 @@ def make_tree(level="1d", K=3, H=16, W=16, normals=False, seed=0):
             diff = Term([Leaf(("theta_d", "phi_d"), (td, pd), hsv2, space="hsv", role="g_d_diffuse")],
                         "diffuse")
         bases.append(Basis([spec, diff]))
-    w = rng.uniform(0, 1, (K, H, W, 1)).astype(np.float32)
+    w = rng.uniform(0, 1, (K, H, W, 3 if rgb_weights else 1)).astype(np.float32)
     w[0, :, : W // 4] = 0.0                 # basis 0 absent from the left quarter
     n = tang = None
     if normals:
@@ -101,7 +102,9 @@ def run_blender(scenario, tmp_path, *args):
 
 @pytest.mark.parametrize("level, normals", [("1d", False), ("2d", False), ("1d", True)])
 def test_render_matches_numpy_for_three_lights(tmp_path, level, normals):
-    tree = make_tree(level, normals=normals)
+    # With normal/tangent maps every texel has its own frame, so (theta_h, theta_d, phi_d)
+    # vary over the image; that case also puts colour on the weights (RGB weight maps).
+    tree = make_tree(level, normals=normals, rgb_weights=normals)
     save_tree(tree, tmp_path / "t.ist")
     tree = load_tree(tmp_path / "t.ist")
     res, renders = run_blender("lights", tmp_path)
@@ -113,6 +116,7 @@ def test_render_matches_numpy_for_three_lights(tmp_path, level, normals):
         assert err <= TOL
     # The shading follows the light (drivers), not one frozen direction.
     assert rel_rms(renders["r0"], renders["r1"]) > 0.05
+    assert res["key_light"] == ["IST Key Light", "SUN"]
 
 
 def test_curve_edit_changes_render_as_numpy_predicts(tmp_path):
@@ -177,6 +181,9 @@ def test_build_time_for_four_terms_and_512px_weights(tmp_path):
     print(f"build_material, K=4, 1D curves, 512x512 weight maps: {res['build_s']:.3f} s "
           f"({res['nodes']} nodes in the material and its groups; goal <= 2 s)")
     assert res["nodes"] > 50
+    # A second material reuses the shared groups and the key light.
+    assert res["shared"] == {"IST Rusinkiewicz": 1, "IST Weighted Sum x4": 1,
+                             "IST Key Light Shade": 1, "lights": 1, "same_groups": True}
 
 
 # ------------------------------------------------------------------ Blender side (script)
@@ -246,6 +253,7 @@ def _main(scenario, work, *args):
     if scenario == "lights":
         tree, scene, light, mat, plane = _setup(work)
         res["lights"] = []
+        res["key_light"] = [light.name, light.data.type]
         for k, euler in enumerate(LIGHTS):
             res["lights"].append(_aim(light, euler))
             out[f"r{k}"] = _render(work / f"r{k}.exr")
@@ -318,6 +326,13 @@ def _main(scenario, work, *args):
         res["build_s"] = time.perf_counter() - t0
         res["nodes"] = len(mat.node_tree.nodes) + sum(
             len(g.nodes) for g in bpy.data.node_groups)
+        mat2 = build_material(make_tree("1d", K=4, H=8, W=8, seed=1), "IST Perf 2")
+        groups = [{n.node_tree.name for n in m.node_tree.nodes if n.type == "GROUP"
+                   and not n.node_tree.name.startswith("IST Basis")} for m in (mat, mat2)]
+        res["shared"] = {k: sum(g.name.startswith(k) for g in bpy.data.node_groups)
+                         for k in ("IST Rusinkiewicz", "IST Weighted Sum x4", "IST Key Light Shade")}
+        res["shared"]["lights"] = sum(o.type == "LIGHT" for o in bpy.data.objects)
+        res["shared"]["same_groups"] = groups[0] == groups[1] and len(groups[0]) == 3
     (work / "result.json").write_text(json.dumps(res))
     np.savez(work / "renders.npz", **out)
 
