@@ -158,7 +158,7 @@ def test_no_reply_timeout_stops_then_resume_completes(rig):
         rc, msg = run_capture(argv(rig, sim.port))
     assert rc == 2
     assert "shot 2 of 6" in msg and "while moving the gantry" in msg
-    assert "no reply from the gantry" in msg and "G90 G0" in msg
+    assert "no reply from the gantry within 1 s" in msg and "G90 G0" in msg
     assert "feed hold sent" in msg and "run the same command again to resume" in msg
     assert shots_done(rig) == [0, 1]
     with GrblSim(rig["incoming"]) as sim2:          # power-cycled controller

@@ -150,11 +150,11 @@ class GrblClient:
             raise GantryDisconnected(f"gantry port lost while writing ({exc})") from None
         self.log.append((">", data.decode("latin-1").strip() or repr(data)))
 
-    def _readline(self, deadline, waiting_for):
+    def _readline(self, deadline, waiting_for, timeout):
         import serial
         while b"\n" not in self._buf:
             if time.monotonic() > deadline:
-                raise GantryTimeout(f"no reply from the gantry within the timeout while waiting "
+                raise GantryTimeout(f"no reply from the gantry within {timeout:g} s while waiting "
                                     f"for {waiting_for}")
             try:
                 chunk = self.port.read(max(1, self.port.in_waiting))
@@ -184,9 +184,10 @@ class GrblClient:
         """Soft reset (0x18) and wait for the startup banner; returns the version."""
         self._buf = b""
         self._write(SOFT_RESET)
-        deadline = time.monotonic() + (timeout or self.reply_timeout)
+        timeout = timeout or self.reply_timeout
+        deadline = time.monotonic() + timeout
         while True:
-            text = self._readline(deadline, "the startup banner after a soft reset")
+            text = self._readline(deadline, "the startup banner after a soft reset", timeout)
             m = BANNER.match(text)
             if m:
                 self.version = m.group(1)
@@ -196,10 +197,11 @@ class GrblClient:
     def command(self, line, timeout=None):
         """Send one block; return the informational lines before its `ok`."""
         self._write(line.encode("ascii") + b"\n")
-        deadline = time.monotonic() + (timeout or self.reply_timeout)
+        timeout = timeout or self.reply_timeout
+        deadline = time.monotonic() + timeout
         info = []
         while True:
-            text = self._readline(deadline, f"the reply to {line!r}")
+            text = self._readline(deadline, f"the reply to {line!r}", timeout)
             if text == "ok":
                 return info
             if text.startswith("error:"):
@@ -215,9 +217,10 @@ class GrblClient:
     def status(self, timeout=None):
         """Ask for a status report (`?`) and return it."""
         self._write(STATUS)
-        deadline = time.monotonic() + (timeout or self.reply_timeout)
+        timeout = timeout or self.reply_timeout
+        deadline = time.monotonic() + timeout
         while True:
-            text = self._readline(deadline, "a status report ('?')")
+            text = self._readline(deadline, "a status report ('?')", timeout)
             st = self._note(text)
             if st is not None:
                 return st
