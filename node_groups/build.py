@@ -116,10 +116,8 @@ def _layout(nt):
         rows[col] = rows.get(col, 0) + 1
 
 
-def _new_group(name, inputs, outputs, group=None):
-    ng = group or bpy.data.node_groups.new(name, "ShaderNodeTree")
-    ng.nodes.clear()
-    ng.interface.clear()
+def _new_group(name, inputs, outputs):
+    ng = bpy.data.node_groups.new(name, "ShaderNodeTree")
     for n, t in inputs:
         ng.interface.new_socket(n, in_out="INPUT", socket_type=t)
     for n, t in outputs:
@@ -128,11 +126,16 @@ def _new_group(name, inputs, outputs, group=None):
 
 
 def _shared_group(name, inputs, outputs, fill):
-    """A group made once per .blend and reused by every material (rebuilt if outdated)."""
+    """A group made once per .blend and reused by every material.
+
+    A group of another GROUP_VERSION is renamed, not rebuilt, so older materials keep it.
+    """
     ng = bpy.data.node_groups.get(name)
     if ng is not None and ng.get("ist_version") == GROUP_VERSION:
         return ng
-    ng, g, gi, go = _new_group(name, inputs, outputs, ng)
+    if ng is not None:
+        ng.name = f"{name} (v{ng.get('ist_version', 0)})"
+    ng, g, gi, go = _new_group(name, inputs, outputs)
     fill(g, gi.outputs, go.inputs)
     ng["ist_version"] = GROUP_VERSION
     _layout(ng)
