@@ -1,4 +1,8 @@
-"""`python -m ist_addon COMMAND ...`: one subcommand per module, errors without tracebacks."""
+"""`python -m ist_addon COMMAND ...`: one subcommand per module, errors without tracebacks.
+
+Only the chosen command's module is imported, so a slow or broken module never
+delays or breaks the others.
+"""
 
 import argparse
 import importlib
@@ -6,28 +10,32 @@ import sys
 
 from .errors import ISTError
 
-# command name -> module (relative to this package) with add_arguments(p) and run(args).
+# command name -> (module relative to this package with add_arguments(p) and run(args), help)
 COMMANDS = {
-    "inspect": ".inspect_cmd",
-    "synth": ".synth.cli",
-    "plan": ".acquire.plan_cmd",
-    "capture": ".acquire.capture_cmd",
+    "inspect": (".inspect_cmd", "summarize a capture: images, coverage, saturation, confidence"),
+    "synth": (".synth.cli", "write a synthetic capture with ground truth"),
+    "plan": (".acquire.plan_cmd", "generate a capture plan of light and view directions"),
+    "capture": (".acquire.capture_cmd", "run a capture plan on a GRBL gantry over a serial port"),
 }
 
 
-def build_parser():
+def build_parser(command=None):
+    """The parser; with `command`, that subcommand's full arguments are loaded."""
     parser = argparse.ArgumentParser(prog="python -m ist_addon", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name, modname in COMMANDS.items():
-        mod = importlib.import_module(modname, __package__)
-        p = sub.add_parser(name, help=(mod.__doc__ or "").strip().splitlines()[0])
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (modname, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == command:
+            mod = importlib.import_module(modname, __package__)
+            mod.add_arguments(p)
+            p.set_defaults(_run=mod.run)
     return parser
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return args._run(args) or 0
     except ISTError as exc:
