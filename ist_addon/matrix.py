@@ -241,6 +241,27 @@ class _Frames:
         return None if self.n is None else self.n[rows].reshape(-1, 3)
 
 
+class _blocks:
+    """A column-major (m, n) accumulator kept as texel blocks of (m, <=block) arrays.
+
+    Writing one column (one image channel) is then contiguous; `finish` builds the
+    C-contiguous (n, m) matrix, freeing each block once copied, so the peak stays about
+    one output array plus one block.
+    """
+
+    def __init__(self, m, n, dtype, block=16384):
+        self.m, self.n = m, n
+        self.ranges = [(b, min(n, b + block)) for b in range(0, n, block)]
+        self.arrays = [np.zeros((m, b1 - b0), dtype) for b0, b1 in self.ranges]
+
+    def finish(self, dtype):
+        out = np.empty((self.n, self.m), dtype)
+        for i, (b0, b1) in enumerate(self.ranges):
+            out[b0:b1] = self.arrays[i].T
+            self.arrays[i] = None
+        return out
+
+
 def _observe_rows(capture, entry, rgb, valid, rows, normals):
     from .geometry import observe
     return observe(capture, entry, rgb, valid, rows=rows,
@@ -258,38 +279,63 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
     if mode == "observations":
         posA = -np.ones(n_img, dtype=np.int64)
         posA[colsA] = np.arange(len(colsA))
-        VA = np.zeros((nA, 3 * len(colsA)), np.float32)
-        CA = np.zeros_like(VA)
+        # accumulated column-major (one contiguous row per column: cheap writes per image),
+        # transposed block-wise to (texels, columns) C order at the end
+        # in texel blocks, so the final transposition frees as it goes (peak ~ output)
+        VA, CA = _blocks(3 * len(colsA), nA, np.float32), _blocks(3 * len(colsA), nA, bool)
         if outB:
-            VB = np.zeros((len(texB), 3 * n_img), np.float32)
-            CB = np.zeros_like(VB)
-        mask_flat = capture.mask
+            VB, CB = _blocks(3 * n_img, len(texB), np.float32), _blocks(3 * n_img, len(texB), bool)
+        mask_f = capture.mask.reshape(-1)
+        targets = []
+        for tex, V, C in ((texA, VA, CA), (texB, VB, CB) if outB else (None, None, None)):
+            if tex is None:
+                continue
+            flat = tex[:, 0].astype(np.int64) * W + tex[:, 1]
+            whole = len(flat) == H * W and np.array_equal(flat, np.arange(H * W))
+            targets.append((None if whole else flat, mask_f[flat][:, None], V, C,
+                            bool(mask_f[flat].all())))
         for k, entry in enumerate(capture.entries):
             needA = posA[k] >= 0
             if not (needA or outB):
                 continue
             rgb, valid = read_image(capture, entry)
-            # one row of observe gives E cos(theta_i) and the horizon test (same for all texels)
+            # one row of observe gives E cos(theta_i) and the horizon test, which are the
+            # same for every texel in this mode; applied below to the texels needed
             o = _observe_rows(capture, entry, rgb, valid, slice(0, 1), None)
             lit = bool(o.cos_i[0] > 0 and o.cos_o[0] > 0)
-            denom = (o.E[0] * (o.cos_i[0] if lit else 1.0)).astype(np.float32)
-            for tex, V, C, j in ((texA, VA, CA, posA[k]) if needA else (None,) * 4,
-                                 (texB, VB, CB, k) if outB else (None,) * 4):
-                if tex is None:
-                    continue
-                r, c = tex[:, 0], tex[:, 1]
-                ok = valid[r, c] & mask_flat[r, c][:, None] & lit
-                V[:, 3 * j:3 * j + 3] = np.where(ok, rgb[r, c] / denom, np.float32(0))
-                C[:, 3 * j:3 * j + 3] = ok
+            if lit:
+                denom = (o.E[0] * o.cos_i[0]).astype(np.float32)[:, None]   # as observe does
+                rgbf = rgb.reshape(-1, 3)
+                valf = valid.reshape(-1, 3)
+                for ti, (flat, inmask, V, C, all_in) in enumerate(targets):
+                    if ti == 0 and not needA:
+                        continue
+                    j = posA[k] if ti == 0 else k
+                    sl = slice(3 * j, 3 * j + 3)
+                    for (b0, b1), vb, cb in zip(V.ranges, V.arrays, C.arrays):
+                        px = rgbf[b0:b1] if flat is None else rgbf[flat[b0:b1]]
+                        ok = valf[b0:b1] if flat is None else valf[flat[b0:b1]]
+                        if not all_in:
+                            ok = ok & inmask[b0:b1]
+                        np.divide(px.T, denom, out=vb[sl])
+                        cb[sl] = ok.T
+                        if not ok.all():
+                            vb[sl][~ok.T] = 0
+            # else: light or camera below the horizon -> V = 0, C = 0 (already zero)
             if progress is not None:
                 progress(k + 1, n_img)
         wi, wo = _centre_dirs(capture)
         th, _, td, pd = to_rusink(wi, wo)
         ang = np.stack([th, td, fold_phi_d(pd)], axis=1)
+        del targets
+        VA = VA.finish(np.float32)
+        CA = CA.finish(np.float32)
         A = ReflectanceMatrix(VA, CA, texA, np.asarray(colsA, np.int64), "observations",
                               ang[colsA], info={"n_images": n_img})
         B = None
         if outB:
+            VB = VB.finish(np.float32)
+            CB = CB.finish(np.float32)
             B = ReflectanceMatrix(VB, CB, texB, np.arange(n_img, dtype=np.int64), "observations",
                                   ang, info={"n_images": n_img})
         return A, B

@@ -1,0 +1,146 @@
+"""Import benchmark: decoding vs building the reflectance matrix (Section 4.4.2).
+
+Generates once (cached under build/bench_cache/, ignored by git) a synthetic
+512 x 512, 400-image half-float EXR capture (ist_addon.synth preset 'bench'), then:
+
+(a) decodes the 400 images once with OpenImageIO (pixels read to float32), best of 2;
+(b) imports it in a fresh child process: load_capture + the reflectance matrix in the
+    default mode (observations mode, since every light and camera is distant over a
+    flat sample) with the Section 4.4.2 subsampling: ~50 observation columns (x RGB)
+    for all 262,144 texels and full rows for 100 random texels (matrix.subsample);
+(c) the same import on the first 200 images (a second manifest in the same folder)
+    for peak memory.
+
+Peak RSS is the child's VmHWM (from /proc/self/status, falling back to ru_maxrss).
+Goals: import/decode <= 2 and peak RSS not growing with the image count.  The last
+line is `bench-import: import/decode=<ratio> rss200=<MiB> rss400=<MiB>`.
+"""
+
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SIZE, N_IMAGES, SEED = 512, 400, 0
+CACHE = Path(os.environ.get("IST_BENCH_CACHE", ROOT / "build" / "bench_cache"))
+CAPTURE = CACHE / f"capture-{SIZE}-{N_IMAGES}-s{SEED}"
+
+
+def _peak_rss_mib():
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def child(manifest):
+    import numpy as np
+    from ist_addon.capture import load_capture
+    from ist_addon.matrix import subsample
+    t0 = time.perf_counter()
+    cap = load_capture(manifest)
+    t1 = time.perf_counter()
+    sub, full = subsample(cap, n_columns=50, n_rows=100, seed=0)
+    t2 = time.perf_counter()
+    print(json.dumps({
+        "n_images": cap.n_images, "load_s": t1 - t0, "matrix_s": t2 - t1, "import_s": t2 - t0,
+        "mode": sub.mode, "sub_shape": list(sub.V.shape), "full_shape": list(full.V.shape),
+        "sub_conf_mean": float(np.mean(sub.C)), "peak_rss_mib": _peak_rss_mib()}))
+
+
+def ensure_capture():
+    from ist_addon.synth import make_capture
+    stamp = CAPTURE / "capture.json"
+    if stamp.is_file() and len(list((CAPTURE / "images").glob("*.exr"))) == N_IMAGES:
+        print(f"capture: cached {CAPTURE}")
+    else:
+        CACHE.mkdir(parents=True, exist_ok=True)
+        free = shutil.disk_usage(CACHE).free
+        if free < 2 << 30:
+            sys.exit(f"bench-import: only {free / 2**30:.1f} GiB free under {CACHE}; need 2 GiB")
+        t = time.perf_counter()
+        last = [0.0]
+
+        def progress(d, n):
+            if time.perf_counter() - last[0] > 5 or d == n:
+                last[0] = time.perf_counter()
+                print(f"  generating {d}/{n}", flush=True)
+        print(f"capture: generating {SIZE}x{SIZE}x{N_IMAGES} half EXR in {CAPTURE} "
+              f"({free / 2**30:.0f} GiB free)", flush=True)
+        make_capture(CAPTURE, preset="bench", size=SIZE, n_images=N_IMAGES, seed=SEED,
+                     fmt="exr-half", force=True, progress=progress)
+        print(f"capture: generated in {time.perf_counter() - t:.1f} s")
+    doc = json.loads((CAPTURE / "capture.json").read_text())
+    half = dict(doc, images=doc["images"][:N_IMAGES // 2], name=doc["name"] + "-200")
+    m200 = CAPTURE / "capture-200.json"
+    tmp = CAPTURE / ".capture-200.json.part"
+    tmp.write_text(json.dumps(half, indent=1))
+    os.replace(tmp, m200)
+    size = sum(p.stat().st_size for p in (CAPTURE / "images").glob("*.exr"))
+    print(f"capture: {N_IMAGES} images, {size / 2**20:.0f} MiB on disk")
+    return CAPTURE / "capture.json", m200, [CAPTURE / i["file"] for i in doc["images"]]
+
+
+def decode_all(files):
+    import numpy as np
+    import OpenImageIO as oiio
+    t = time.perf_counter()
+    total = 0.0
+    for f in files:
+        inp = oiio.ImageInput.open(str(f))
+        if inp is None:
+            sys.exit(f"bench-import: cannot open {f}: {oiio.geterror()}")
+        spec = inp.spec()
+        px = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        inp.close()
+        total += float(np.asarray(px)[0, 0, 0])          # touch the pixels
+    return time.perf_counter() - t
+
+
+def run_child(manifest):
+    r = subprocess.run([sys.executable, __file__, "--child", str(manifest)], capture_output=True,
+                       text=True, cwd=ROOT)
+    if r.returncode != 0:
+        sys.exit(f"bench-import: child failed on {manifest}:\n{r.stderr}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main():
+    m400, m200, files = ensure_capture()
+    decode_all(files[:20])                                   # warm the OIIO plugin
+    dec = min(decode_all(files) for _ in range(2))
+    print(f"(a) decode {len(files)} images with OpenImageIO: {dec:.2f} s "
+          f"({1000 * dec / len(files):.1f} ms/image)")
+    r400 = run_child(m400)
+    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): "
+          f"{r400['import_s']:.2f} s (load {r400['load_s']:.2f} s, matrix {r400['matrix_s']:.2f} s, "
+          f"{1000 * r400['import_s'] / r400['n_images']:.1f} ms/image); V_sub {r400['sub_shape']}, "
+          f"full rows {r400['full_shape']}, mean C {r400['sub_conf_mean']:.3f}; "
+          f"peak RSS {r400['peak_rss_mib']:.0f} MiB")
+    r200 = run_child(m200)
+    print(f"(c) import 200: {r200['import_s']:.2f} s; V_sub {r200['sub_shape']}, full rows "
+          f"{r200['full_shape']}; peak RSS {r200['peak_rss_mib']:.0f} MiB")
+    out_mib = 2 * 4 * (r400['sub_shape'][0] * r400['sub_shape'][1]
+                       + r400['full_shape'][0] * r400['full_shape'][1]) / 2**20
+    print(f"    output V + C: {out_mib:.0f} MiB; one 512x512 RGB float32 image: "
+          f"{SIZE * SIZE * 3 * 4 / 2**20:.0f} MiB")
+    ratio = r400["import_s"] / dec
+    print(f"bench-import: import/decode={ratio:.2f} rss200={r200['peak_rss_mib']:.0f} "
+          f"rss400={r400['peak_rss_mib']:.0f}")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--child":
+        child(sys.argv[2])
+    else:
+        main()
