@@ -102,9 +102,10 @@ def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_RO
         for i0, i1, Vc, C2c in array_chunks(V, C, chunk_rows):
             Wc, G0, B0 = ws.solve(Vc, C2c)
             if not trace:
-                q_old += ws.quad(W[i0:i1], G0, B0)
-            q_new += ws.quad(Wc, G0, B0)
-            pen += penalty(Wc, lam, mu).sum()
+                q_old += ws.quad(W[i0:i1], G0, B0) + penalty(W[i0:i1], lam, mu).sum()
+            p = penalty(Wc, lam, mu).sum()
+            q_new += ws.quad(Wc, G0, B0) + p
+            pen += p
             W[i0:i1] = Wc
             stats.add(Wc, Vc, C2c)
         if not trace:
@@ -141,8 +142,8 @@ def initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample,
 
 
 def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0, tol=1e-5,
-          max_iter=200, n_restarts=4, restart_iters=10, kmeans_k=20, kmeans_sample=20000,
-          chunk_rows=CHUNK_ROWS, method="sacls"):
+          max_iter=200, n_restarts=4, restart_iters=10, kmeans_k=20, kmeans_sample=10000,
+          sample_rows=32768, chunk_rows=CHUNK_ROWS, method="sacls"):
     """Sparse ACLS (Section 4.2.2, Eq. 3-5) with confidence C (Section 4.4.1) and constraints on H.
 
     V: (n, m) array (float32 recommended; memory maps work). k: number of terms.
@@ -152,6 +153,10 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     n_restarts random subsets of k centres, Section 4.4.3), 'random', or (W0, H0).
     Each restart runs restart_iters iterations (None: to convergence); the one with the
     lowest objective continues to convergence (tol: relative decrease per iteration).
+    When n > sample_rows, the k-means, the restarts and that first solve use a random
+    sample of sample_rows rows (Section 4.4.2); the solve then continues on all rows
+    from the sample's H until the tolerance holds on the full data. The returned
+    objective trace is the full-data one.
     """
     V, C = check_inputs(V, k, C, lam, mu, tol, max_iter)
     n, m = V.shape
@@ -164,34 +169,42 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
         raise ISTError(f"n_restarts must be an integer >= 1; got {n_restarts!r}")
     stats = data_stats(V, C, chunk_rows)
     lam_a, mu_a = lam * stats["var_V"], mu * stats["var_V"]
+    args = (lam_a, mu_a, cons, tol)
     if isinstance(init, (tuple, list)):
         W0, H0 = (np.asarray(a, dtype=np.float64) for a in init)
         if W0.shape != (n, k) or H0.shape != (k, m):
             raise ISTError(f"init (W0, H0) must have shapes {(n, k)} and {(k, m)}; got {W0.shape}, {H0.shape}")
-        starts = [(np.maximum(W0, 0.0), cons.project(H0))]
+        W, H, trace, it, conv, rej = alternate(V, C, np.maximum(W0, 0.0), cons.project(H0), *args, max_iter,
+                                               stats["cv2"], chunk_rows)
+        sub = None
     else:
-        starts = [(np.full((n, k), 1.0 / k), H0)
-                  for H0 in initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample, stats)]
-    args = (lam_a, mu_a, cons, tol)
-    if len(starts) == 1 or restart_iters is None:
-        runs = [alternate(V, C, W0.copy(), H0, *args, max_iter, stats["cv2"], chunk_rows)
-                for W0, H0 in starts]
-        best = min(runs, key=lambda r: r[2][-1])
-    else:
-        runs = [alternate(V, C, W0.copy(), H0, *args, min(restart_iters, max_iter), stats["cv2"], chunk_rows)
-                for W0, H0 in starts]
-        best = min(runs, key=lambda r: r[2][-1])
-        W, H, trace, it, conv, rej = best
+        # Coarse to fine (Section 4.4.2): k-means, restart screening and a first solve on a row sample.
+        sub = None if n <= sample_rows else np.sort(rng.choice(n, sample_rows, replace=False))
+        Vs = V if sub is None else np.asarray(V[sub])
+        Cs = None if C is None else (C if sub is None else np.asarray(C[sub]))
+        st_s = stats if sub is None else data_stats(Vs, Cs, chunk_rows)
+        ns = Vs.shape[0]
+        H0s = initial_bases(Vs, Cs, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample, st_s)
+        first = max_iter if (len(H0s) == 1 or restart_iters is None) else min(restart_iters, max_iter)
+        runs = [alternate(Vs, Cs, np.full((ns, k), 1.0 / k), H0, *args, first, st_s["cv2"], chunk_rows)
+                for H0 in H0s]
+        W, H, trace, it, conv, rej = min(runs, key=lambda r: r[2][-1])
         if not conv and it < max_iter:
-            W, H, trace, it2, conv, rej2 = alternate(V, C, W, H, *args, max_iter - it, stats["cv2"],
+            W, H, trace, it2, conv, rej2 = alternate(Vs, Cs, W, H, *args, max_iter - it, st_s["cv2"],
                                                      chunk_rows, trace=trace)
-            best = (W, H, trace, it + it2, conv, rej + rej2)
+            it, rej = it + it2, rej + rej2
+        if sub is not None:
+            W, H, trace, it, conv, rej2 = alternate(V, C, np.full((n, k), 1.0 / k), H, *args, max_iter,
+                                                    stats["cv2"], chunk_rows)
+            rej += rej2
+    best = (W, H, trace, it, conv, rej)
     W, H, trace, it, conv, rej = best
     pen = float(penalty(W, lam_a, mu_a).sum())
     rms = float(np.sqrt(max(trace[-1] - pen, 0.0) / stats["count"]))
     params = dict(k=k, lam=lam, mu=mu, lam_abs=lam_a, mu_abs=mu_a, var_V=stats["var_V"], tol=tol,
-                  max_iter=max_iter, init=init if isinstance(init, str) else "given", n_restarts=len(starts),
+                  max_iter=max_iter, init=init if isinstance(init, str) else "given", n_restarts=n_restarts,
                   restart_iters=restart_iters, kmeans_k=kmeans_k, h_step_rejected=rej,
+                  sample_rows=None if sub is None else len(sub),
                   constraints=cons, weighted=C is not None)
     return Factorization(W.astype(np.float32), H, [float(t) for t in trace], it, conv, method, params, rms)
 

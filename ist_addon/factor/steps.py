@@ -36,13 +36,20 @@ def gram_add(k, lam, mu):
     return stack, True
 
 
+def _rowmax(W):
+    m = W[:, 0].copy()
+    for i in range(1, W.shape[1]):
+        np.maximum(m, W[:, i], out=m)
+    return m
+
+
 def penalty(W, lam, mu):
     """Per-row SACLS penalty at the best j: lam (|w|^2 - max w^2) + mu (1 - sum w)^2 (Eq. 4)."""
     p = np.zeros(W.shape[0])
     if lam > 0:
-        p += lam * (np.einsum("ij,ij->i", W, W) - W.max(1) ** 2)
+        p += lam * (np.einsum("ij,ij->i", W, W) - _rowmax(W) ** 2)
     if mu > 0:
-        p += mu * (1.0 - W.sum(1)) ** 2
+        p += mu * (1.0 - W @ np.ones(W.shape[1])) ** 2
     return p
 
 
@@ -93,12 +100,12 @@ class WStep:
         return Wc, G0, B0
 
     def quad(self, Wc, G0, B0):
-        """sum_r w^T G0 w - 2 b0 . w + penalty: the chunk's objective minus sum c^2 v^2."""
+        """sum_r w^T G0 w - 2 b0 . w: the chunk's data term minus sum c^2 v^2."""
         if G0.ndim == 2:
             q = np.einsum("ij,ij->", Wc @ G0, Wc)
         else:
             q = np.einsum("ni,nij,nj->", Wc, G0, Wc)
-        return float(q - 2.0 * np.einsum("ij,ij->", B0, Wc) + penalty(Wc, self.lam, self.mu).sum())
+        return float(q - 2.0 * np.einsum("ij,ij->", B0, Wc))
 
 
 class HStats:
