@@ -11,7 +11,9 @@ chunks (so the reader must wait for a stable size).
 
 Faults are injected by matching received lines: `inject("mute", r"^G90 G0", nth=3)`
 stops all replies from the third move on; "error" answers error:code instead of
-executing; "alarm" raises ALARM:code; "disconnect" closes the pty master; "no_camera"
+executing; "alarm" raises ALARM:code instead of executing; "limit" accepts the move and
+raises ALARM:code half way through it (a hard limit); "short" ends the move half way
+while reporting Idle (lost steps); "disconnect" closes the pty master; "no_camera"
 makes the camera ignore that trigger.
 """
 
@@ -86,6 +88,9 @@ class GrblSim:
         self._reports = 0
         self._camera_threads = []
         self._camera_off_once = False
+        self._limit = None         # (time, code) of a pending hard-limit alarm
+        self._short_once = False
+        self._limit_code = None
         self._stop = False
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
@@ -96,7 +101,7 @@ class GrblSim:
     # ------------------------------------------------------------ test API
 
     def inject(self, kind, match, nth=1, code=1):
-        assert kind in ("mute", "error", "alarm", "disconnect", "no_camera")
+        assert kind in ("mute", "error", "alarm", "limit", "short", "disconnect", "no_camera")
         self.faults.append(Fault(kind, match, nth, code))
 
     def close(self):
@@ -164,6 +169,12 @@ class GrblSim:
 
     def _advance(self):
         now = time.monotonic()
+        if self._limit is not None and now >= self._limit[0]:
+            code, self._limit = self._limit[1], None
+            self._pos = self._position(now)
+            self._segs, self._pending, self._queue = [], None, []
+            self._alarm, self._homed = True, False
+            self._line(f"ALARM:{code}")
         p = self._pending
         if p is not None:
             if p.get("wait_motion"):
@@ -296,6 +307,10 @@ class GrblSim:
             return True
         if f.kind == "no_camera":
             self._camera_off_once = True
+        if f.kind == "limit":
+            self._limit_code = f.code
+        if f.kind == "short":
+            self._short_once = True
         return False
 
     def _system(self, text):
@@ -361,7 +376,13 @@ class GrblSim:
                 target[i] = base[i] + v if self._relative else v
             if motion == 1 and self._feed is None:
                 return self._line("error:22")
+            if self._short_once:
+                self._short_once = False
+                target = base + (target - base) / 2
             self._add_move(target, self._feed if motion == 1 else None)
+            if self._limit_code is not None:
+                t0, t1 = self._segs[-1][:2]
+                self._limit, self._limit_code = ((t0 + t1) / 2, self._limit_code), None
         if outputs:
             p = vals.get("P", 0.0)
             names = []

@@ -3,7 +3,7 @@
 import pytest
 
 from grbl_sim import GrblSim
-from ist_addon.acquire.errors import GantryAlarm, GantryDisconnected, GantryTimeout
+from ist_addon.acquire.errors import GantryAlarm, GantryDisconnected, GantryError, GantryTimeout
 from ist_addon.acquire.grbl import GrblClient, GrblCommandError, parse_status
 
 
@@ -134,3 +134,31 @@ def test_reset_in_motion_without_hold_raises_alarm_state(sim):
 def test_cannot_open_port():
     with pytest.raises(GantryDisconnected, match="cannot open the gantry port '/nonexistent/tty'"):
         GrblClient.open("/nonexistent/tty")
+
+
+def test_hard_limit_while_waiting_for_idle(sim):
+    """ALARM:1 arrives asynchronously during the status polls of a move."""
+    sim.inject("limit", r"^G90 G0", nth=1, code=1)
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GantryAlarm, match="ALARM:1 .*hard limit"):
+            c.move_to({"X": 200.0}, timeout=5)
+        assert c.status().base == "Alarm"
+        assert 0.0 < c.last_status.mpos[0] < 200.0
+    finally:
+        c.close()
+
+
+def test_idle_short_of_the_target_is_an_error(sim):
+    """Lost steps: Idle, but MPos - WCO is not where the move was going."""
+    sim.inject("short", r"^G90 G0", nth=1)
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        with pytest.raises(GantryError, match=r"Idle but not at the target: X 50.000 instead of 100.000"):
+            c.move_to({"X": 100.0}, timeout=5)
+    finally:
+        c.close()
