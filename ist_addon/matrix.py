@@ -209,12 +209,13 @@ def random_texels(capture, n_rows=100, seed=0):
     return np.stack([r[pick], c[pick]], axis=1).astype(np.int32)
 
 
-def _check_size(n, m, max_bytes, what):
+def _check_size(n, m, max_bytes, what, hint=None):
     need = 2 * 4 * int(n) * int(m)
     if need > max_bytes:
-        raise ISTError(f"{what}: V and C would take {need / 2**30:.1f} GiB ({n} rows x {m} columns); "
-                       "use the Section 4.4.2 subsampling (columns='subsample' or subsample()) "
-                       "or fewer rows")
+        hint = hint or ("use the Section 4.4.2 subsampling (columns='subsample' or subsample()) "
+                        "or fewer rows")
+        raise ISTError(f"{what}: V and C would take {need / 2**30:.1f} GiB ({n} rows x {m} "
+                       f"columns, limit max_bytes={max_bytes / 2**30:.1f} GiB); {hint}")
 
 
 class _Frames:
@@ -538,5 +539,6 @@ def subsample(capture, n_columns=50, n_rows=100, seed=0, mode="auto", grid=None,
     frames = _Frames(capture, normals, tangents)
     cols = select_cells(capture, g, n_columns, sigma=sigma, w_full=w_full)
     _check_size(len(texA), 3 * len(cols), max_bytes, str(capture.path))
-    _check_size(len(texB), 3 * g.n_cells, max_bytes, str(capture.path))
+    _check_size(len(texB), 3 * g.n_cells, max_bytes, f"{capture.path}: full grid rows",
+                hint="pass a smaller n_rows or a larger max_bytes")
     return _stream(capture, mode, g, cols, texA, texB, progress, sigma, w_full, order, frames)

@@ -29,6 +29,14 @@ clipped: conf = min(1, W / w_full).  With the default w_full = 1, one exact samp
 the cell centre, or a few nearby ones, make a cell fully trusted; a cell filled only by
 the pull from coarser levels has small or zero confidence, which is what the
 confidence-weighted ACLS (Eq. 7) needs to treat it as missing data.
+
+**Measured accuracy** (tests/test_pushpull.py; 4,000 scattered samples, 45% near the
+mirror direction, paper grid 100 x 30 x 15, defaults sigma = 0.5, radius 1, order 1):
+cells with conf > 0.5 match the analytic BRDF at the cell centres to 1.2% relative RMS
+(metallic GGX alpha 0.2 + Lambert) and 0.6% (rough dielectric GGX alpha 0.45 +
+Lambert) for theta_d <= 60 degrees, but 6-7% over all confident cells: toward grazing
+theta_d the Fresnel and 1/cos factors change by more than 5% across one 3-degree cell,
+and the confident cells there are estimated from samples up to half a cell away.
 """
 
 import numpy as np
