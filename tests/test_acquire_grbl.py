@@ -162,3 +162,21 @@ def test_idle_short_of_the_target_is_an_error(sim):
             c.move_to({"X": 100.0}, timeout=5)
     finally:
         c.close()
+
+
+def test_feed_hold_and_cycle_start_resume_the_move(sim):
+    c = client(sim)
+    try:
+        c.connect()
+        c.home(timeout=5)
+        c.command("G90 G0 X300")
+        c.feed_hold()
+        for _ in range(50):
+            st = c.status()
+            if st.state == "Hold:0":
+                break
+        assert st.state == "Hold:0" and st.mpos[0] < 300.0
+        c.cycle_start()
+        assert c.wait_idle(5, target={"X": 300.0}).mpos[0] == 300.0
+    finally:
+        c.close()

@@ -373,3 +373,10 @@ def test_homing_disabled_is_explained(rig):
         rc, msg = run_capture(argv(rig, sim.port))
     assert rc == 2 and "before the first shot" in msg
     assert "error:5" in msg and "homing cycle is not enabled" in msg and "--no-home" in msg
+
+
+def test_pyserial_url_port_without_a_controller(rig):
+    """PORT may be a pyserial URL; loop:// echoes bytes back and never sends a banner."""
+    rc, msg = run_capture(argv(rig, "loop://", TRIGGER, "--timeout", "0.3"))
+    assert rc == 2 and msg.startswith("loop://: before the first shot")
+    assert "within 0.3 s while waiting for the startup banner" in msg
