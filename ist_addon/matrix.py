@@ -380,6 +380,15 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
         if not all_cols:
             for rs in blocks:
                 o = _observe_rows(capture, entry, rgb, valid, rs, frames)
+                for G in gathered.values():           # full-row texels in this block
+                    sel = np.nonzero((G["tex"][:, 0] >= rs.start) & (G["tex"][:, 0] < rs.stop))[0]
+                    if len(sel):
+                        tr, tc = G["tex"][sel, 0], G["tex"][sel, 1]
+                        q = (tr - rs.start) * W + tc
+                        G["wi"][k, sel] = frames.local(o.wi[q], tr, tc)
+                        G["wo"][k, sel] = frames.local(o.wo[q], tr, tc)
+                        G["f"][k, sel] = o.f_r[q]
+                        G["c"][k, sel] = o.conf[q]
                 rr, cc = np.divmod(np.arange(o.n), W)
                 rr = rr + rs.start
                 ti = tex_index[rr, cc]
@@ -399,17 +408,17 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
                             kk[:, a] %= shape[a]
                         else:
                             ok &= (kk[:, a] >= 0) & (kk[:, a] < shape[a])
-                    flat = np.where(ok, np.clip(kk, 0, shape - 1) @ strides, 0)
-                    s = np.where(ok, lut[flat], -1)
-                    hit = np.nonzero(s >= 0)[0]
+                    inside = np.nonzero(ok)[0]
+                    s_in = lut[kk[inside] @ strides]
+                    hit = inside[s_in >= 0]
                     if len(hit) == 0:
                         continue
                     g = np.exp(-np.sum((kk[hit] - x[hit]) ** 2, axis=1) * inv2s2)
-                    tgt = ti[idx[hit]] * n_sel + s[hit]
+                    tgt = ti[idx[hit]] * n_sel + s_in[s_in >= 0]
                     wgt = (g[:, None] * o.conf[idx[hit]]).astype(np.float32)
                     np.add.at(WA, tgt, wgt)
                     np.add.at(WVA, tgt, wgt * o.f_r[idx[hit]])
-        for key, G in gathered.items():
+        for key, G in (gathered.items() if all_cols else ()):
             for ri, r in enumerate(G["rows"]):
                 sel = np.nonzero(G["inv"] == ri)[0]
                 o = _observe_rows(capture, entry, rgb, valid, slice(int(r), int(r) + 1), frames)
