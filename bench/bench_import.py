@@ -3,7 +3,7 @@
 Generates once (cached under build/bench_cache/, ignored by git) a synthetic
 512 x 512, 400-image half-float EXR capture (ist_addon.synth preset 'bench'), then:
 
-(a) decodes the 400 images once with OpenImageIO (pixels read to float32), best of 2;
+(a) decodes the 400 images once with OpenImageIO (pixels read to float32);
 (b) imports it in a fresh child process: load_capture + the reflectance matrix in the
     default mode (observations mode, since every light and camera is distant over a
     flat sample) with the Section 4.4.2 subsampling: ~50 observation columns (x RGB)
@@ -11,6 +11,8 @@ Generates once (cached under build/bench_cache/, ignored by git) a synthetic
 (c) the same import on the first 200 images (a second manifest in the same folder)
     for peak memory.
 
+(a) and (b) are repeated REPEATS times, interleaved, and the best time of each is
+used (the machine may be shared; best-of-n is the usual guard against load noise).
 Peak RSS is the child's VmHWM (from /proc/self/status, falling back to ru_maxrss).
 Goals: import/decode <= 2 and peak RSS not growing with the image count.  The last
 line is `bench-import: import/decode=<ratio> rss200=<MiB> rss400=<MiB>`.
@@ -29,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 SIZE, N_IMAGES, SEED = 512, 400, 0
+REPEATS = int(os.environ.get("IST_BENCH_REPEATS", "3"))
 CACHE = Path(os.environ.get("IST_BENCH_CACHE", ROOT / "build" / "bench_cache"))
 CAPTURE = CACHE / f"capture-{SIZE}-{N_IMAGES}-s{SEED}"
 
@@ -118,15 +121,22 @@ def run_child(manifest):
 def main():
     m400, m200, files = ensure_capture()
     decode_all(files[:20])                                   # warm the OIIO plugin
-    dec = min(decode_all(files) for _ in range(2))
-    print(f"(a) decode {len(files)} images with OpenImageIO: {dec:.2f} s "
+    decs, runs = [], []
+    for i in range(REPEATS):
+        decs.append(decode_all(files))
+        runs.append(run_child(m400))
+        print(f"  run {i + 1}/{REPEATS}: decode {decs[-1]:.2f} s, import {runs[-1]['import_s']:.2f} s",
+              flush=True)
+    dec = min(decs)
+    r400 = min(runs, key=lambda r: r["import_s"])
+    rss400 = max(r["peak_rss_mib"] for r in runs)
+    print(f"(a) decode {len(files)} images with OpenImageIO: best {dec:.2f} s "
           f"({1000 * dec / len(files):.1f} ms/image)")
-    r400 = run_child(m400)
-    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): "
+    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): best "
           f"{r400['import_s']:.2f} s (load {r400['load_s']:.2f} s, matrix {r400['matrix_s']:.2f} s, "
           f"{1000 * r400['import_s'] / r400['n_images']:.1f} ms/image); V_sub {r400['sub_shape']}, "
           f"full rows {r400['full_shape']}, mean C {r400['sub_conf_mean']:.3f}; "
-          f"peak RSS {r400['peak_rss_mib']:.0f} MiB")
+          f"peak RSS {rss400:.0f} MiB")
     r200 = run_child(m200)
     print(f"(c) import 200: {r200['import_s']:.2f} s; V_sub {r200['sub_shape']}, full rows "
           f"{r200['full_shape']}; peak RSS {r200['peak_rss_mib']:.0f} MiB")
@@ -136,7 +146,7 @@ def main():
           f"{SIZE * SIZE * 3 * 4 / 2**20:.0f} MiB")
     ratio = r400["import_s"] / dec
     print(f"bench-import: import/decode={ratio:.2f} rss200={r200['peak_rss_mib']:.0f} "
-          f"rss400={r400['peak_rss_mib']:.0f}")
+          f"rss400={rss400:.0f}")
 
 
 if __name__ == "__main__":

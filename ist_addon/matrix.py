@@ -258,8 +258,11 @@ class _blocks:
     def finish(self, dtype):
         out = np.empty((self.n, self.m), dtype)
         for i, (b0, b1) in enumerate(self.ranges):
-            out[b0:b1] = self.arrays[i].T
-            self.arrays[i] = None
+            a = self.arrays[i]
+            for s in range(0, b1 - b0, 1024):          # cache-sized transposition tiles
+                e = min(b1 - b0, s + 1024)
+                out[b0 + s:b0 + e] = a[:, s:e].T
+            self.arrays[i] = a = None
         return out
 
 
