@@ -283,9 +283,9 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
     if mode == "observations":
         posA = -np.ones(n_img, dtype=np.int64)
         posA[colsA] = np.arange(len(colsA))
-        # accumulated column-major (one contiguous row per column: cheap writes per image),
-        # transposed block-wise to (texels, columns) C order at the end
-        # in texel blocks, so the final transposition frees as it goes (peak ~ output)
+        # accumulated column-major (one contiguous row per column: cheap writes per image)
+        # in texel blocks, transposed to (texels, columns) C order at the end, freeing
+        # each block as it goes (peak ~ the output)
         VA, CA = _blocks(3 * len(colsA), nA, np.float32), _blocks(3 * len(colsA), nA, bool)
         if outB:
             VB, CB = _blocks(3 * n_img, len(texB), np.float32), _blocks(3 * n_img, len(texB), bool)
