@@ -1,0 +1,429 @@
+"""Initial normal and tangent per texel: a batched Levenberg-Marquardt fit of the
+Ward + Lambert BRDF with the frame's rotation angles free (Section 5, first stage).
+
+Method (all texels of a chunk iterate together; no per-texel Python loop):
+
+* Unknowns per texel: the frame B (normal n, tangent t), updated by three rotation
+  angles about its own axes (two tilt the normal, psi turns the tangent about it;
+  ward.py), and log k_d, log k_s, log alpha_x, log alpha_y.  The frame is re-based
+  after every accepted step, so the angles are always small and never singular.
+* Residual: sqrt(w) (I_model - Y) on the gray signal Y = channel mean of pixel / E;
+  w is the confidence (0 = ignored; a sample with any saturated channel is dropped).
+* Solver: per texel the 7x7 normal equations (J^T W J + lam diag(J^T W J)) d = -J^T W r
+  are solved as one batch with np.linalg.solve on (n,7,7); each texel accepts or
+  rejects its step and adapts its own lam.  Converged texels leave the active set.
+* Starts: normals from Lambertian photometric stereo (trimmed least squares) and from
+  the half vectors of the brightest samples, each with an anisotropic lobe, a few LM
+  iterations each; from the better, the tangent angle psi is searched over [0, pi)
+  by cost alone (with that lobe and with an anisotropic one); the best continues to
+  convergence.  Texels whose residual then stands out from their chunk (a local
+  minimum) retry every normal start x three tangent angles with LM, keeping the best.
+* Colour: with the frame and lobe widths fixed, rho_d and rho_s per channel are a 2x2
+  non-negative least-squares problem per texel (closed form).
+"""
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import ward as W
+from .lambert import lambertian_normals
+from .samples import unflatten
+
+LOG_BOUNDS = np.array([[-25.0, 5.0],                       # log k_d
+                       [-25.0, 6.0],                       # log k_s
+                       [np.log(W.ALPHA_MIN), np.log(W.ALPHA_MAX)],
+                       [np.log(W.ALPHA_MIN), np.log(W.ALPHA_MAX)]])
+MAX_ANGLE_STEP = 0.35     # radians per LM step
+MAX_LOG_STEP = 2.0
+RETRY_FACTOR = 3.0        # retry texels whose RMS exceeds this times the chunk median ...
+RETRY_FRACTION = 0.05     # ... and is among this top fraction of the chunk
+RETRY_START = 99          # WardFit.start of a texel won by the retry
+
+
+@dataclass
+class WardFit:
+    """Per-texel result of `fit_ward` (N texels of the Samples it was fitted to)."""
+
+    frames: np.ndarray      # (N,3,3) columns t, b, n
+    rho_d: np.ndarray       # (N,C) diffuse albedo (k_d = rho_d / pi)
+    rho_s: np.ndarray       # (N,C) specular albedo of the Ward lobe
+    alpha_x: np.ndarray     # (N,) lobe width along the tangent
+    alpha_y: np.ndarray     # (N,) lobe width along the bitangent
+    rms: np.ndarray         # (N,) RMS gray radiance residual over the confident samples
+    iterations: np.ndarray  # (N,) LM iterations used in the final run
+    converged: np.ndarray   # (N,) bool
+    start: np.ndarray       # (N,) index of the start that won
+    index: np.ndarray       # (N,) flat texel indices
+    shape: tuple            # (H, W)
+
+    @property
+    def normal(self):
+        return self.frames[..., 2]
+
+    @property
+    def tangent(self):
+        return self.frames[..., 0]
+
+    @property
+    def anisotropy(self):
+        """alpha_x / alpha_y (>= 1: fit_ward orders the lobe axes, see `canonical`)."""
+        return self.alpha_x / self.alpha_y
+
+    def maps(self):
+        """(normal map, tangent map) as (H,W,3) float32 images (zero outside the texels)."""
+        where = SimpleNamespace(index=self.index, shape=self.shape)
+        return (unflatten(self.normal.astype(np.float32), where),
+                unflatten(self.tangent.astype(np.float32), where))
+
+
+# ---------------------------------------------------------------- LM core
+
+def _evaluate(B, theta, wi, wo, h, jacobian):
+    wi_l, wo_l, h_l = W.local(B, wi), W.local(B, wo), W.local(B, h)
+    return W.ward_radiance(wi_l, wo_l, h_l, theta, jacobian=jacobian)
+
+
+def _cost(I, Y, w):
+    r = I - Y
+    return np.einsum("nm,nm->n", w * r, r, dtype=np.float64), r
+
+
+def _take(x, idx):
+    return x if x.ndim == 2 else x[idx]
+
+
+def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np.float32):
+    """Batched Levenberg-Marquardt on n texels (Section 5 fit).  B (n,3,3) frames and
+    theta (n,4) log-parameters are updated in copies and returned with
+    (cost (n,), iterations (n,), converged (n,)).
+
+    wi, wo: (M,3) shared or (n,M,3); Y, w: (n,M) gray radiance and confidence.  Model
+    and Jacobian are evaluated in `dtype`; the 7x7 systems and costs in float64.
+    A texel stops when an accepted step lowers its cost by less than `tol` (relative),
+    or a step is below 1e-6 (radians / log units), or its damping saturates.
+    """
+    B, theta = np.array(B, dtype=np.float64), np.array(theta, dtype=np.float64)
+    h = W.half_vectors(wi, wo).astype(dtype)
+    wi, wo = np.asarray(wi, dtype=dtype), np.asarray(wo, dtype=dtype)
+    Y, w = np.asarray(Y, dtype=dtype), np.asarray(w, dtype=dtype)
+    n = B.shape[0]
+    I, Ja = _evaluate(B, theta, wi, wo, h, True)
+    cost, ra = _cost(I, Y, w)
+    lam = np.full(n, lam0)
+    iters = np.zeros(n, dtype=np.int32)
+    done = np.zeros(n, dtype=bool)
+    act = np.arange(n)
+    eye = np.eye(W.N_PARAMS)
+    for _ in range(iterations):
+        if act.size == 0:
+            break
+        wa = w[act]
+        Jw = Ja * wa[..., None]
+        A = np.matmul(Jw.transpose(0, 2, 1), Ja).astype(np.float64)
+        g = np.matmul(Jw.transpose(0, 2, 1), ra[..., None])[..., 0].astype(np.float64)
+        del Jw
+        d = np.einsum("npp->np", A)
+        d = np.maximum(d, 1e-9 * d.max(axis=1, keepdims=True) + 1e-30)
+        A_l = A + (lam[act][:, None] * d)[:, :, None] * eye
+        step = -np.linalg.solve(A_l, g[..., None])[..., 0]
+        step[:, :3] = np.clip(step[:, :3], -MAX_ANGLE_STEP, MAX_ANGLE_STEP)
+        step[:, 3:] = np.clip(step[:, 3:], -MAX_LOG_STEP, MAX_LOG_STEP)
+        B_new = W.rotate_frames(B[act], step[:, :3])
+        th_new = np.clip(theta[act] + step[:, 3:], LOG_BOUNDS[:, 0], LOG_BOUNDS[:, 1])
+        I_new, J_new = _evaluate(B_new, th_new, _take(wi, act), _take(wo, act),
+                                 _take(h, act), True)
+        c_new, r_new = _cost(I_new, Y[act], wa)
+        c_old = cost[act]
+        acc = c_new < c_old
+        iters[act] += 1
+        ia = act[acc]
+        B[ia], theta[ia], cost[ia] = B_new[acc], th_new[acc], c_new[acc]
+        lam[act] = np.where(acc, np.maximum(lam[act] * 0.3, 1e-7), np.minimum(lam[act] * 4.0, 1e8))
+        Ja[acc], ra[acc] = J_new[acc], r_new[acc]
+        rel = (c_old - np.minimum(c_new, c_old)) / np.maximum(c_old, 1e-30)
+        tiny = np.abs(step).max(axis=1) < 1e-6          # radians / log units
+        small = (acc & (rel < tol)) | tiny | (lam[act] >= 1e8) | (c_old <= 1e-30)
+        done[act[small]] = True
+        keep = ~small
+        if not np.all(keep):
+            act, Ja, ra = act[keep], Ja[keep], ra[keep]
+    return B, theta, cost, iters, done
+
+
+# ---------------------------------------------------------------- starts
+
+def highlight_normals(wi, wo, Y, w, n_lambert, kd, top=3):
+    """Normals from the half vectors of the `top` samples that exceed the Lambertian
+    prediction most (the brightest-highlight half vector), weighted by the excess."""
+    h = W.half_vectors(wi, wo)
+    if wi.ndim == 2:
+        shade = np.maximum(n_lambert @ wi.T, 0.0)
+    else:
+        shade = np.maximum(np.einsum("ni,nmi->nm", n_lambert, wi), 0.0)
+    excess = np.where(w > 0, Y - kd[:, None] * shade, -np.inf)
+    idx = np.argsort(-excess, axis=1)[:, :top]
+    ex = np.take_along_axis(excess, idx, axis=1)
+    ex = np.where(np.isfinite(ex), np.maximum(ex, 0.0), 0.0) + 1e-12
+    hs = h[idx] if h.ndim == 2 else np.take_along_axis(h, idx[..., None], axis=1)
+    nh = np.einsum("nk,nki->ni", ex, hs)
+    nn = np.linalg.norm(nh, axis=1, keepdims=True)
+    return np.where(nn > 0, nh / np.where(nn > 0, nn, 1), n_lambert)
+
+
+def _initial_shape(B, wi, wo, Y, w, kd, ax, ay):
+    """theta (n,4) for a start: k_d from Lambert, k_s matching the largest excess."""
+    n = B[..., 2]
+    if wi.ndim == 2:
+        ci, co = n @ wi.T, n @ wo.T
+    else:
+        ci, co = np.einsum("ni,nmi->nm", n, wi), np.einsum("ni,nmi->nm", n, wo)
+    excess = np.where((w > 0) & (ci > 0.05), Y - kd[:, None] * np.maximum(ci, 0), -np.inf)
+    j = np.argmax(excess, axis=1)
+    ex = np.maximum(np.take_along_axis(excess, j[:, None], 1)[:, 0], 0.0)
+    ci_j = np.maximum(np.take_along_axis(ci, j[:, None], 1)[:, 0], 0.05)
+    co_j = np.maximum(np.take_along_axis(co, j[:, None], 1)[:, 0], W.COS_O_FLOOR)
+    ks = ex * 4 * np.pi * ax * ay * np.sqrt(co_j / ci_j)
+    theta = np.stack([np.log(np.maximum(kd, 1e-6)), np.log(np.maximum(ks, 1e-6)),
+                      np.full(len(kd), np.log(ax)), np.full(len(kd), np.log(ay))], axis=1)
+    return np.clip(theta, LOG_BOUNDS[:, 0], LOG_BOUNDS[:, 1])
+
+
+def _rotate_about_normal(B, psi):
+    c, s = np.cos(psi), np.sin(psi)
+    t = c * B[..., 0] + s * B[..., 1]
+    return np.stack([t, np.cross(B[..., 2], t), B[..., 2]], axis=-1)
+
+
+# ---------------------------------------------------------------- colour
+
+def lobe_bases(samples, sl, B, theta):
+    """(diffuse, specular) bases (n,M): I = k_d * diffuse + k_s * specular for the
+    frames B and lobe widths in theta (its k_d, k_s entries are ignored)."""
+    wi, wo = samples.directions(sl)
+    h = W.half_vectors(wi, wo)
+    th = np.array(theta, dtype=np.float64)
+    th[:, W.P_KD] = -np.inf          # k_d = 0
+    th[:, W.P_KS] = 0.0              # k_s = 1
+    wi_l, wo_l, h_l = W.local(B, wi), W.local(B, wo), W.local(B, h)
+    spec = W.ward_radiance(wi_l, wo_l, h_l, th)
+    return np.maximum(wi_l[..., 2], 0.0), spec
+
+
+def colour_equations(samples, sl, B, theta):
+    """Per texel and channel, the 2x2 normal equations (a11, a12, a22, b1, b2), each
+    (n,C), of the confidence-weighted least squares for (k_d, k_s)."""
+    diff, spec = lobe_bases(samples, sl, B, theta)
+    Ic = samples.I[sl].astype(np.float64)
+    wc = samples.conf[sl].astype(np.float64)
+    return (np.einsum("nmc,nm,nm->nc", wc, diff, diff, optimize=True),
+            np.einsum("nmc,nm,nm->nc", wc, diff, spec, optimize=True),
+            np.einsum("nmc,nm,nm->nc", wc, spec, spec, optimize=True),
+            np.einsum("nmc,nm,nmc->nc", wc, diff, Ic, optimize=True),
+            np.einsum("nmc,nm,nmc->nc", wc, spec, Ic, optimize=True))
+
+
+def nnls2(a11, a12, a22, b1, b2):
+    """Closed-form non-negative least squares in two unknowns (k_d, k_s), elementwise."""
+    det = a11 * a22 - a12 * a12
+    ok = det > 1e-12 * np.maximum(a11 * a22, 1e-300)
+    kd = np.where(ok, (a22 * b1 - a12 * b2) / np.where(ok, det, 1), 0.0)
+    ks = np.where(ok, (a11 * b2 - a12 * b1) / np.where(ok, det, 1), 0.0)
+    kd_only = np.maximum(b1, 0) / np.where(a11 > 0, a11, 1)
+    ks_only = np.maximum(b2, 0) / np.where(a22 > 0, a22, 1)
+    # infeasible (or singular): the better of the two faces k_s = 0 and k_d = 0
+    bad = ~ok | (kd < 0) | (ks < 0)
+    use_kd = (-kd_only * b1) <= (-ks_only * b2)      # cost of each face up to a constant
+    kd = np.where(bad, np.where(use_kd, kd_only, 0.0), kd)
+    ks = np.where(bad, np.where(use_kd, 0.0, ks_only), ks)
+    return kd, ks
+
+
+def fit_colour(samples, sl, B, theta):
+    """(rho_d, rho_s) (n,C) >= 0 per channel with frame and lobe widths fixed."""
+    a11, a12, a22, b1, b2 = colour_equations(samples, sl, B, theta)
+    # a tiny ridge: a lobe (or diffuse term) with negligible energy at the samples
+    # must not take a huge coefficient to fit rounding noise
+    kd, ks = nnls2(a11 + 1e-6 * a22, a12, a22 + 1e-6 * a11, b1, b2)
+    return np.pi * kd, ks
+
+
+# ---------------------------------------------------------------- driver
+
+def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iterations):
+    """Starts, best per texel, final LM and colour for the texels `sl` (see fit_ward)."""
+    wi, wo = samples.directions(sl)
+    normals = [n_l, highlight_normals(wi, wo, Y, w, n_l, kd)]
+    if init_normals is not None:
+        normals.append(init_normals)
+    best = None
+
+    def keep(Bk, thk, ck, k):
+        nonlocal best
+        if best is None:
+            best = [Bk, thk, ck, np.full(len(ck), k, dtype=np.int32)]
+            return
+        better = ck < best[2]
+        best[0][better], best[1][better] = Bk[better], thk[better]
+        best[2][better], best[3][better] = ck[better], k
+
+    # stage 1: LM from each normal start (tangent psi = 0, anisotropic lobe alpha0)
+    for k, n0 in enumerate(normals):
+        B0 = W.frames_from(n0, W.reference_tangent(n0))
+        th0 = _initial_shape(B0, wi, wo, Y, w, kd, *alpha0)
+        keep(*lm_ward(B0, th0, wi, wo, Y, w, **run)[:3], k)
+    # stage 2: tangent angle by search (cost only), with the stage-1 lobe and with an
+    # anisotropic lobe of the same mean width: psi is the slowest, least convex unknown
+    B1, th1 = best[0].copy(), best[1].copy()
+    th_aniso = th1.copy()
+    mean = 0.5 * (th1[:, W.P_AX] + th1[:, W.P_AY])
+    half = 0.5 * np.log(alpha0[0] / alpha0[1])
+    th_aniso[:, W.P_AX], th_aniso[:, W.P_AY] = mean + half, mean - half
+    th_aniso = np.clip(th_aniso, LOG_BOUNDS[:, 0], LOG_BOUNDS[:, 1])
+    h = W.half_vectors(wi, wo)
+    dt = run.get("dtype", np.float32)
+    wi_d, wo_d, h_d = wi.astype(dt), wo.astype(dt), h.astype(dt)
+    Yd, wd = Y.astype(dt), w.astype(dt)
+    k = len(normals)
+    for th in (th1, th_aniso):
+        for psi in psis:
+            if psi == 0 and th is th1:
+                continue                       # that is the stage-1 result itself
+            Bk = _rotate_about_normal(B1, psi)
+            ck, _ = _cost(_evaluate(Bk, th, wi_d, wo_d, h_d, False), Yd, wd)
+            keep(Bk, th.copy(), ck, k)
+            k += 1
+    final = dict(run, iterations=iterations)
+    Bf, thf, cf, itf, cvf = lm_ward(best[0], best[1], wi, wo, Y, w, **final)
+    start = best[3]
+    # safety net: texels whose residual stands out (a local minimum, typically a broad
+    # lobe) retry every normal start x 3 tangent angles with LM, keeping what is better
+    rms = np.sqrt(cf / np.maximum(w.sum(axis=1), 1.0))
+    limit = max(RETRY_FACTOR * np.median(rms), np.quantile(rms, 1 - RETRY_FRACTION))
+    redo = np.nonzero(rms > limit)[0]
+    if redo.size:
+        sub = (lambda a: a if a.ndim == 2 else a[redo])
+        cands = [n0[redo] for n0 in normals] + [Bf[redo, :, 2]]
+        r = _grid_starts(sub(wi), sub(wo), Y[redo], w[redo], cands, kd[redo], alpha0, run)
+        Br, thr, cr, itr, cvr = lm_ward(r[0], r[1], sub(wi), sub(wo), Y[redo], w[redo], **final)
+        better = cr < cf[redo]
+        ib = redo[better]
+        Bf[ib], thf[ib], cf[ib], itf[ib], cvf[ib] = (Br[better], thr[better], cr[better],
+                                                     itr[better], cvr[better])
+        start[ib] = RETRY_START
+    Bf, thf = canonical(Bf, thf)
+    rho_d, rho_s = fit_colour(samples, sl, Bf, thf)
+    return Bf, thf, cf, itf, cvf, start, rho_d, rho_s
+
+
+def _grid_starts(wi, wo, Y, w, normals, kd, alpha0, run, psis=(0.0, np.pi / 3, 2 * np.pi / 3)):
+    """Best per texel (B, theta, cost) of LM runs from every normal x tangent angle."""
+    best = None
+    for n0 in normals:
+        B0 = W.frames_from(n0, W.reference_tangent(n0))
+        th0 = _initial_shape(B0, wi, wo, Y, w, kd, *alpha0)
+        for psi in psis:
+            Bk, thk, ck, _, _ = lm_ward(_rotate_about_normal(B0, psi), th0, wi, wo, Y, w, **run)
+            if best is None:
+                best = [Bk, thk, ck]
+            else:
+                b = ck < best[2]
+                best[0][b], best[1][b], best[2][b] = Bk[b], thk[b], ck[b]
+    return best
+
+
+def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha0=(0.3, 0.12),
+             trim=(0.1, 0.1), init_normals=None, chunk=1024, tol=1e-6, dtype=np.float32,
+             workers=None, progress=None):
+    """Fit the Ward + Lambert BRDF with free frame at every texel of `samples` (Section 5).
+
+    Starts: (1) each normal start (Lambertian photometric stereo with `trim` = (dark,
+    bright) fractions dropped, the brightest-highlight half vector, and `init_normals`
+    (N,3) if given) with an anisotropic lobe `alpha0`, `start_iterations` LM
+    iterations each; (2) from the best, psi_starts tangent angles evenly in [0, pi),
+    with its lobe and with an anisotropic lobe of the same mean width, are scored by
+    cost alone; the best of all per texel then runs up to `iterations` LM iterations.  Chunks of `chunk` texels run on `workers`
+    threads (numpy releases the GIL; default: the CPU count, at most 8).
+    progress(done, total) is called as chunks finish.
+    Returns a `WardFit` with alpha_x >= alpha_y (the tangent is the wider axis).
+    """
+    Y_all, w_all = samples.gray()
+    n_l, rho_l, _ = lambertian_normals(samples, trim_dark=trim[0], trim_bright=trim[1])
+    kd_all = 0.8 * rho_l.mean(axis=1) / np.pi
+    if init_normals is not None:
+        init_normals = np.asarray(init_normals, dtype=np.float64).reshape(-1, 3)
+    N = samples.n_texels
+    C = samples.I.shape[2]
+    out_B = np.zeros((N, 3, 3))
+    out_theta = np.zeros((N, 4))
+    out_cost = np.zeros(N)
+    out_it = np.zeros(N, dtype=np.int32)
+    out_conv = np.zeros(N, dtype=bool)
+    out_start = np.zeros(N, dtype=np.int32)
+    rho_d = np.zeros((N, C))
+    rho_s = np.zeros((N, C))
+    psis = np.arange(psi_starts) * np.pi / max(psi_starts, 1)
+    run = dict(iterations=start_iterations, tol=tol, dtype=dtype)
+    slices = [slice(s, min(s + chunk, N)) for s in range(0, N, chunk)]
+
+    def one(sl):
+        res = _fit_chunk(samples, sl, Y_all[sl], w_all[sl], n_l[sl], kd_all[sl],
+                         None if init_normals is None else init_normals[sl], psis, alpha0,
+                         run, iterations)
+        (out_B[sl], out_theta[sl], out_cost[sl], out_it[sl], out_conv[sl], out_start[sl],
+         rho_d[sl], rho_s[sl]) = res
+        return sl
+
+    workers = min(os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
+    done = 0
+    if workers == 1 or len(slices) == 1:
+        for sl in slices:
+            one(sl)
+            done += sl.stop - sl.start
+            if progress is not None:
+                progress(done, N)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            for sl in pool.map(one, slices):
+                done += sl.stop - sl.start
+                if progress is not None:
+                    progress(done, N)
+    n_conf = np.maximum(w_all.sum(axis=1), 1.0)
+    return WardFit(frames=out_B, rho_d=rho_d, rho_s=rho_s, alpha_x=np.exp(out_theta[:, 2]),
+                   alpha_y=np.exp(out_theta[:, 3]), rms=np.sqrt(out_cost / n_conf),
+                   iterations=out_it, converged=out_conv, start=out_start,
+                   index=samples.index, shape=samples.shape)
+
+
+def canonical(B, theta):
+    """Order the lobe so alpha_x >= alpha_y (swap and turn the tangent by 90 degrees
+    where needed): (alpha_x, alpha_y, psi) and (alpha_y, alpha_x, psi + pi/2) are the
+    same BRDF."""
+    swap = theta[:, W.P_AX] < theta[:, W.P_AY]
+    B, theta = B.copy(), theta.copy()
+    t, b = B[swap, :, 0].copy(), B[swap, :, 1].copy()
+    B[swap, :, 0], B[swap, :, 1] = b, -t
+    theta[swap, W.P_AX], theta[swap, W.P_AY] = theta[swap, W.P_AY], theta[swap, W.P_AX]
+    return B, theta
+
+
+def angular_error(a, b, axial=False):
+    """Angle (radians) between unit vectors a, b (..., 3); axial=True: mod pi (tangent
+    lines, where t and -t are the same)."""
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    c = np.sum(a * b, axis=-1)
+    if axial:
+        c = np.abs(c)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def tangent_error(t_fit, t_true, normal):
+    """Angle (radians, in [0, pi/2]) between tangent lines after projecting both onto
+    the tangent plane of `normal` (mod 180 degrees)."""
+    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    p = [v - np.sum(v * n, axis=-1, keepdims=True) * n for v in (t_fit, t_true)]
+    return angular_error(p[0], p[1], axial=True)
