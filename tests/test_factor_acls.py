@@ -166,3 +166,20 @@ def test_parameter_errors():
         acls(bad, 2)
     with pytest.raises(ISTError, match="dw"):
         acls(V, 2, constraints=energy_constraint(np.ones(3)))
+
+
+def test_extrapolation_off_and_on_both_monotone():
+    V, _, _ = sparse_problem(9, n=400, m=30, k=3)
+    on = sacls(V, 3, lam=1.0, mu=5.0, seed=0)
+    off = sacls(V, 3, lam=1.0, mu=5.0, seed=0, extrapolate=False, max_iter=400)
+    assert_monotone(on, V)
+    assert_monotone(off, V)
+    assert on.objective[-1] <= off.objective[-1] * 1.02
+
+
+def test_negative_confidence_rejected():
+    V, _, _ = sparse_problem(10, n=50, m=20, k=2)
+    C = np.ones_like(V)
+    C[40, 3] = -1
+    with pytest.raises(ISTError, match="confidence"):
+        acls(V, 2, C=C)

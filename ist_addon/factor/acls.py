@@ -71,8 +71,10 @@ def data_stats(V, C, chunk_rows=CHUNK_ROWS):
             s2 += np.einsum("ij,ij->", Vc * mask, Vc)
             cnt += mask.sum()
             cv2 += np.einsum("ij,ij->", C2c * Vc, Vc)
-    if C is not None and np.any(np.asarray(C[: min(V.shape[0], 4096)]) < 0):
-        raise ISTError("C (confidence) must be >= 0")
+    if C is not None:
+        for i0 in range(0, C.shape[0], 16 * chunk_rows):
+            if np.any(np.asarray(C[i0:i0 + 16 * chunk_rows]) < 0):
+                raise ISTError(f"C (confidence) must be >= 0; rows {i0}.. have negative entries")
     if cnt == 0:
         raise ISTError("every entry of V has confidence 0: nothing to factor")
     mean = s / cnt
@@ -80,36 +82,68 @@ def data_stats(V, C, chunk_rows=CHUNK_ROWS):
     return {"mean": mean, "var_V": var, "count": cnt, "cv2": cv2}
 
 
-def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_ROWS, trace=None):
+def w_pass(V, C, W_old, W_out, H, lam, mu, chunk_rows, want_old):
+    """One streamed pass: the exact W-step for H, and the statistics for the H-step.
+
+    Writes the new W into W_out; returns (q_old, q_new, pen, stats): the objectives of
+    W_old and W_out with H (minus sum c^2 v^2; q_old only if want_old), their penalty.
+    """
+    k, m = H.shape
+    weighted = C is not None
+    ws = WStep(H, lam, mu, weighted)
+    stats = HStats(k, m, weighted)
+    q_old = q_new = pen = 0.0
+    for i0, i1, Vc, C2c in array_chunks(V, C, chunk_rows):
+        Wc, G0, B0 = ws.solve(Vc, C2c)
+        if want_old:
+            q_old += ws.quad(W_old[i0:i1], G0, B0) + penalty(W_old[i0:i1], lam, mu).sum()
+        p = penalty(Wc, lam, mu).sum()
+        q_new += ws.quad(Wc, G0, B0) + p
+        pen += p
+        W_out[i0:i1] = Wc
+        stats.add(Wc, Vc, C2c)
+    return q_old, q_new, pen, stats
+
+
+def alternate(V, C, W, H, lam, mu, cons, tol, max_iter, cv2, chunk_rows=CHUNK_ROWS, trace=None,
+              extrapolate=True):
     """Run the alternation from a feasible (W, H). lam, mu absolute. Returns the state.
 
     The objective is recorded at the start (if `trace` is empty) and after every
     half-step (and after the SACLS rescaling step, see steps.scale_step). Stops when an
     iteration lowers it by less than tol (relative).
+
+    Extrapolation (an acceleration, not in the paper): each W-step is first tried from
+    H + beta (H - H_previous), moved into the feasible set; it is kept only if the
+    objective is lower than the current one, else the plain W-step runs. So every
+    recorded value is still no larger than the one before it.
     """
     n, m = V.shape
-    k = H.shape[0]
-    weighted = C is not None
     trace = [] if trace is None else trace
     rejected = 0
     converged = False
     rescale = (lam > 0 or mu > 0) and scale_invariant(cons)
+    extrapolate = extrapolate and not cons.dense
+    W_try = np.empty_like(W) if extrapolate else None
+    H_hist, beta = None, 0.5
     it = 0
     for it in range(1, max_iter + 1):
-        ws = WStep(H, lam, mu, weighted)
-        stats = HStats(k, m, weighted)
-        q_old = q_new = pen = 0.0
-        for i0, i1, Vc, C2c in array_chunks(V, C, chunk_rows):
-            Wc, G0, B0 = ws.solve(Vc, C2c)
+        accepted = False
+        if extrapolate and H_hist is not None and trace:
+            H_try = cons.project(H + beta * (H - H_hist))
+            _, q_new, pen, stats = w_pass(V, C, W, W_try, H_try, lam, mu, chunk_rows, False)
+            if cv2 + q_new < trace[-1]:
+                accepted = True
+                W, W_try = W_try, W
+                H_hist, H = H, H_try
+                beta = min(1.5 * beta, 4.0)
+            else:
+                beta = max(0.5 * beta, 0.1)
+        if not accepted:
+            q_old, q_new, pen, stats = w_pass(V, C, W, W, H, lam, mu, chunk_rows, not trace)
             if not trace:
-                q_old += ws.quad(W[i0:i1], G0, B0) + penalty(W[i0:i1], lam, mu).sum()
-            p = penalty(Wc, lam, mu).sum()
-            q_new += ws.quad(Wc, G0, B0) + p
-            pen += p
-            W[i0:i1] = Wc
-            stats.add(Wc, Vc, C2c)
-        if not trace:
-            trace.append(cv2 + q_old)
+                trace.append(cv2 + q_old)
+            H_hist = H
         start = trace[-1]
         trace.append(cv2 + q_new)
         H, f_h, kept = h_step(stats, H, cons)
@@ -142,8 +176,8 @@ def initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample,
 
 
 def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0, tol=1e-5,
-          max_iter=200, n_restarts=4, restart_iters=10, kmeans_k=20, kmeans_sample=10000,
-          sample_rows=32768, chunk_rows=CHUNK_ROWS, method="sacls"):
+          max_iter=200, n_restarts=4, restart_iters=8, kmeans_k=20, kmeans_sample=10000,
+          sample_rows=16384, extrapolate=True, chunk_rows=CHUNK_ROWS, method="sacls"):
     """Sparse ACLS (Section 4.2.2, Eq. 3-5) with confidence C (Section 4.4.1) and constraints on H.
 
     V: (n, m) array (float32 recommended; memory maps work). k: number of terms.
@@ -151,12 +185,14 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     C: (n, m) confidence, 0 = missing. constraints: HConstraints (default H >= 0).
     init: 'kmeans' (k-means with kmeans_k centres on up to kmeans_sample rows, then
     n_restarts random subsets of k centres, Section 4.4.3), 'random', or (W0, H0).
-    Each restart runs restart_iters iterations (None: to convergence); the one with the
-    lowest objective continues to convergence (tol: relative decrease per iteration).
+    Each restart runs restart_iters iterations on those rows (None: every restart runs
+    to convergence on the sample); the one with the lowest objective then runs to
+    convergence (tol: relative decrease per iteration).
     When n > sample_rows, the k-means, the restarts and that first solve use a random
     sample of sample_rows rows (Section 4.4.2); the solve then continues on all rows
     from the sample's H until the tolerance holds on the full data. The returned
-    objective trace is the full-data one.
+    objective trace is the full-data one. extrapolate: try extrapolated W-steps, kept
+    only when they lower the objective (see alternate).
     """
     V, C = check_inputs(V, k, C, lam, mu, tol, max_iter)
     n, m = V.shape
@@ -170,12 +206,13 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     stats = data_stats(V, C, chunk_rows)
     lam_a, mu_a = lam * stats["var_V"], mu * stats["var_V"]
     args = (lam_a, mu_a, cons, tol)
+    ex = dict(extrapolate=extrapolate)
     if isinstance(init, (tuple, list)):
         W0, H0 = (np.asarray(a, dtype=np.float64) for a in init)
         if W0.shape != (n, k) or H0.shape != (k, m):
             raise ISTError(f"init (W0, H0) must have shapes {(n, k)} and {(k, m)}; got {W0.shape}, {H0.shape}")
         W, H, trace, it, conv, rej = alternate(V, C, np.maximum(W0, 0.0), cons.project(H0), *args, max_iter,
-                                               stats["cv2"], chunk_rows)
+                                               stats["cv2"], chunk_rows, **ex)
         sub = None
     else:
         # Coarse to fine (Section 4.4.2): k-means, restart screening and a first solve on a row sample.
@@ -185,17 +222,21 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
         st_s = stats if sub is None else data_stats(Vs, Cs, chunk_rows)
         ns = Vs.shape[0]
         H0s = initial_bases(Vs, Cs, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample, st_s)
-        first = max_iter if (len(H0s) == 1 or restart_iters is None) else min(restart_iters, max_iter)
-        runs = [alternate(Vs, Cs, np.full((ns, k), 1.0 / k), H0, *args, first, st_s["cv2"], chunk_rows)
+        if len(H0s) > 1 and restart_iters is not None:
+            # Screen the restarts on kmeans_sample random rows of the sample.
+            rr = slice(None) if ns <= kmeans_sample else np.sort(rng.choice(ns, kmeans_sample, replace=False))
+            Vr = Vs[rr]
+            Cr = None if Cs is None else Cs[rr]
+            st_r = st_s if Vr.shape[0] == ns else data_stats(Vr, Cr, chunk_rows)
+            runs = [alternate(Vr, Cr, np.full((Vr.shape[0], k), 1.0 / k), H0, *args, min(restart_iters, max_iter),
+                              st_r["cv2"], chunk_rows, **ex) for H0 in H0s]
+            H0s = [min(runs, key=lambda r: r[2][-1])[1]]
+        runs = [alternate(Vs, Cs, np.full((ns, k), 1.0 / k), H0, *args, max_iter, st_s["cv2"], chunk_rows, **ex)
                 for H0 in H0s]
         W, H, trace, it, conv, rej = min(runs, key=lambda r: r[2][-1])
-        if not conv and it < max_iter:
-            W, H, trace, it2, conv, rej2 = alternate(Vs, Cs, W, H, *args, max_iter - it, st_s["cv2"],
-                                                     chunk_rows, trace=trace)
-            it, rej = it + it2, rej + rej2
         if sub is not None:
             W, H, trace, it, conv, rej2 = alternate(V, C, np.full((n, k), 1.0 / k), H, *args, max_iter,
-                                                    stats["cv2"], chunk_rows)
+                                                    stats["cv2"], chunk_rows, **ex)
             rej += rej2
     best = (W, H, trace, it, conv, rej)
     W, H, trace, it, conv, rej = best
@@ -204,7 +245,7 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     params = dict(k=k, lam=lam, mu=mu, lam_abs=lam_a, mu_abs=mu_a, var_V=stats["var_V"], tol=tol,
                   max_iter=max_iter, init=init if isinstance(init, str) else "given", n_restarts=n_restarts,
                   restart_iters=restart_iters, kmeans_k=kmeans_k, h_step_rejected=rej,
-                  sample_rows=None if sub is None else len(sub),
+                  sample_rows=None if sub is None else len(sub), extrapolate=extrapolate,
                   constraints=cons, weighted=C is not None)
     return Factorization(W.astype(np.float32), H, [float(t) for t in trace], it, conv, method, params, rms)
 

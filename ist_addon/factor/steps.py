@@ -165,7 +165,7 @@ def dense_h_step(G, Bh, cons):
 
 
 def h_step(stats, H_old, cons):
-    """Exact H-update for fixed W (Sections 4.2.1, 4.3). Returns H, its fsum, and whether kept old.
+    """Exact H-update for fixed W (Sections 4.2.1, 4.3). Returns H, its fsum, and a rejection flag.
 
     The iterative inner solvers (energy dual, dense QP) are exact up to round-off; as a
     guard the old H is kept if the new one is not at least as good (counted by the caller).
@@ -180,7 +180,8 @@ def h_step(stats, H_old, cons):
     f_new = col_fsum(G, Bh, Ht)
     f_old = col_fsum(G, Bh, H_old.T)
     if f_new > f_old:
-        return H_old, f_old, True
+        # Count it only beyond round-off of the expanded objective (relative to |f| ~ |V|^2 / 2).
+        return H_old, f_old, bool(f_new - f_old > 1e-10 * abs(f_old))
     return np.ascontiguousarray(Ht.T), f_new, False
 
 
