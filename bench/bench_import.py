@@ -50,13 +50,16 @@ def child(manifest):
     import numpy as np
     from ist_addon.capture import load_capture
     from ist_addon.matrix import subsample
+    c0 = time.process_time()
     t0 = time.perf_counter()
     cap = load_capture(manifest)
     t1 = time.perf_counter()
     sub, full = subsample(cap, n_columns=50, n_rows=100, seed=0)
     t2 = time.perf_counter()
+    c2 = time.process_time()
     print(json.dumps({
         "n_images": cap.n_images, "load_s": t1 - t0, "matrix_s": t2 - t1, "import_s": t2 - t0,
+        "import_cpu_s": c2 - c0,
         "mode": sub.mode, "sub_shape": list(sub.V.shape), "full_shape": list(full.V.shape),
         "sub_conf_mean": float(np.mean(sub.C)), "peak_rss_mib": _peak_rss_mib()}))
 
@@ -98,6 +101,7 @@ def decode_all(files):
     import numpy as np
     import OpenImageIO as oiio
     t = time.perf_counter()
+    c = time.process_time()
     total = 0.0
     for f in files:
         inp = oiio.ImageInput.open(str(f))
@@ -107,7 +111,7 @@ def decode_all(files):
         px = inp.read_image(0, 0, 0, spec.nchannels, "float")
         inp.close()
         total += float(np.asarray(px)[0, 0, 0])          # touch the pixels
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def run_child(manifest):
@@ -121,12 +125,14 @@ def run_child(manifest):
 def main():
     m400, m200, files = ensure_capture()
     decode_all(files[:20])                                   # warm the OIIO plugin
-    decs, runs = [], []
+    decs, dcpu, runs = [], [], []
     for i in range(REPEATS):
-        decs.append(decode_all(files))
+        d, dc = decode_all(files)
+        decs.append(d)
+        dcpu.append(dc)
         runs.append(run_child(m400))
-        print(f"  run {i + 1}/{REPEATS}: decode {decs[-1]:.2f} s, import {runs[-1]['import_s']:.2f} s",
-              flush=True)
+        print(f"  run {i + 1}/{REPEATS}: decode {d:.2f} s (cpu {dc:.2f} s), import "
+              f"{runs[-1]['import_s']:.2f} s (cpu {runs[-1]['import_cpu_s']:.2f} s)", flush=True)
     dec = min(decs)
     r400 = min(runs, key=lambda r: r["import_s"])
     rss400 = max(r["peak_rss_mib"] for r in runs)
@@ -144,6 +150,9 @@ def main():
                        + r400['full_shape'][0] * r400['full_shape'][1]) / 2**20
     print(f"    output V + C: {out_mib:.0f} MiB; one 512x512 RGB float32 image: "
           f"{SIZE * SIZE * 3 * 4 / 2**20:.0f} MiB")
+    cpu_ratio = min(r["import_cpu_s"] for r in runs) / min(dcpu)
+    print(f"    CPU-time ratio (user+sys, best of {REPEATS}): {cpu_ratio:.2f}; load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     ratio = r400["import_s"] / dec
     print(f"bench-import: import/decode={ratio:.2f} rss200={r200['peak_rss_mib']:.0f} "
           f"rss400={rss400:.0f}")
