@@ -17,7 +17,7 @@ def _dist(X, Wt, XW2, M):
     return np.maximum(XW2[:, None] - 2.0 * (Wt * X) @ M.T + Wt @ (M * M).T, 0.0)
 
 
-def kmeans(X, n_clusters, rng, weights=None, max_iter=100):
+def kmeans(X, n_clusters, rng, weights=None, max_iter=30):
     """Cluster the rows of X (n, m). Returns centres (n_clusters, m) and labels (n,)."""
     X = np.asarray(X, dtype=np.float64)
     n, m = X.shape
@@ -43,14 +43,13 @@ def kmeans(X, n_clusters, rng, weights=None, max_iter=100):
         if labels is not None and np.array_equal(new, labels):
             break
         labels = new
-        onehot = np.zeros((n, n_clusters))
-        onehot[np.arange(n), labels] = 1.0
+        onehot = (labels[None, :] == np.arange(n_clusters)[:, None]).astype(np.float64)   # (c, n)
         if Wt is None:
-            num, den = onehot.T @ X, onehot.sum(0)[:, None]
+            num, den = onehot @ X, onehot.sum(1)[:, None]
         else:
-            num, den = onehot.T @ (Wt * X), onehot.T @ Wt
+            num, den = onehot @ (Wt * X), onehot @ Wt
         M = np.where(den > 0, num / np.maximum(den, 1e-300), gmean[None, :])
-        empty = onehot.sum(0) == 0
+        empty = onehot.sum(1) == 0
         if empty.any():
             far = np.argsort(-D[np.arange(n), labels])[:empty.sum()]
             M[empty] = np.stack([seed(r) for r in far])

@@ -54,17 +54,17 @@ class SharedEnumerator:
         for s in range(1, k + 1):
             cols = []
             cand0 = len(cand_j)
-            for S in itertools.combinations(range(k), s):
-                for j in (S if sacls else range(self.J)):
-                    Minv = np.linalg.pinv(Gs[j][np.ix_(S, S)], rcond=1e-13, hermitian=True)
-                    M = np.zeros((k, s))
-                    M[list(S), :] = Minv
-                    cols.append(M)
-                    cand_j.append(j)
-                    cand_S.append(S)
-                    P = np.zeros((k, k))
-                    P[np.ix_(S, S)] = Minv
-                    fcols.append(-0.5 * offdiag2 * P[iu])   # f = -1/2 b^T P b
+            pairs = [(S, j) for S in itertools.combinations(range(k), s) for j in (S if sacls else range(self.J))]
+            invs = _inverses(np.stack([Gs[j][np.ix_(S, S)] for S, j in pairs]))
+            for (S, j), Minv in zip(pairs, invs):
+                M = np.zeros((k, s))
+                M[list(S), :] = Minv
+                cols.append(M)
+                cand_j.append(j)
+                cand_S.append(S)
+                P = np.zeros((k, k))
+                P[np.ix_(S, S)] = Minv
+                fcols.append(-0.5 * offdiag2 * P[iu])   # f = -1/2 b^T P b
             blocks.append(np.concatenate(cols, axis=1))
             self.groups.append((col, len(cols), s, cand0))
             col += len(cols) * s
@@ -99,6 +99,19 @@ class SharedEnumerator:
         f = F[np.arange(n), best]
         X = np.take_along_axis(XA, self.colmap[best], axis=1)
         return X, f, self.cand_j[best]
+
+
+def _inverses(A):
+    """Inverses of a stack of small symmetric matrices; pseudo-inverse where singular."""
+    try:
+        inv = np.linalg.inv(A)
+        eye = np.eye(A.shape[1])
+        ok = np.isfinite(inv).all(axis=(1, 2)) & (np.abs(A @ inv - eye).max(axis=(1, 2)) < 1e-8)
+    except np.linalg.LinAlgError:
+        inv, ok = np.empty_like(A), np.zeros(A.shape[0], bool)
+    for i in np.nonzero(~ok)[0]:
+        inv[i] = np.linalg.pinv(A[i], rcond=1e-13, hermitian=True)
+    return inv
 
 
 def spd_solve(A, b):

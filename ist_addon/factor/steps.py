@@ -204,9 +204,15 @@ def scale_step(W, H, lam, mu, cons, box=2.0):
     Energy (Eq. 6) bounds t_j >= sum_i H_ji dw_i. Returns W, H, new penalty.
     """
     k = H.shape[0]
-    jr = W.argmax(1)
+    mx = _rowmax(W)
     sq = np.einsum("ij,ij->j", W, W)
-    top = np.bincount(jr, weights=W[np.arange(W.shape[0]), jr] ** 2, minlength=k)
+    # sum over rows whose largest weight is in column i of that weight squared (first max on ties)
+    taken = np.zeros(W.shape[0], bool)
+    top = np.zeros(k)
+    for i in range(k):
+        sel = (W[:, i] == mx) & ~taken
+        taken |= sel
+        top[i] = np.dot(sel, mx * mx)
     Q = 2.0 * (lam * np.diag(sq - top) + mu * (W.T @ W))
     q = 2.0 * mu * W.sum(0)
     lb = np.full(k, 1.0 / box)
