@@ -25,8 +25,9 @@ full grid for every texel (45,000 cells x 3 x 262,144 texels = 141 GB for the pa
 isotropic grid) cannot be held, so in grid mode with all texels only *subsampled*
 columns are kept; they are accumulated directly (order-0 Gaussian splat into the
 selected cells: weight and weighted value, the size of the output); the pull step is
-not needed there because the columns are chosen where the data are dense (conf >= 0.5
-at the capture centre).  Full grid rows (every cell) are built for a limited set of
+not needed there because the columns are chosen where the data are dense (mean
+confidence >= 0.5 over a 3 x 3 set of probe texels, see select_cells); cells that a
+texel does not observe keep C = 0 (missing data for the confidence-weighted ACLS).  Full grid rows (every cell) are built for a limited set of
 texels (the ~100 random rows of Section 4.4.2) from their gathered raw samples,
 n_images x 12 floats per texel, by the full push-pull.
 
