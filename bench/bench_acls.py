@@ -7,7 +7,10 @@ their medians quoted. Measured in one run:
       its own pass over V; goal <= 10x (a);
   (c) a full SACLS solve to tolerance against scikit-learn NMF (solver='cd',
       init='nndsvda', its default tol=1e-4) on the same matrix; goals: time <= 0.2x,
-      RMS <= 1.05x NMF's;
+      RMS <= 1.05x NMF's. SACLS uses tol=1e-4 on the relative decrease of its objective
+      per iteration (sklearn's tol is relative to the initial error, checked every 10
+      iterations, so the two are of the same looseness); RMS is computed the same way
+      for both, over all entries;
   (d) peak memory of the SACLS solve; goal <= 3x the size of V.
 The last line is machine-readable.
 """
@@ -67,9 +70,21 @@ def main():
     var_V = float(np.var(V, dtype=np.float64))
     H32 = H0.astype(np.float32)
     V @ H32.T                                    # warm up BLAS
-    t_gemm, ts_gemm = median_time(lambda: V @ H32.T, 9)
-    t_wup, ts_wup = median_time(lambda: w_update(V, H0, LAM, MU, var_V=var_V), 5)
+    # (a), (b) interleaved in pairs so both see the same load; the ratio is the median over pairs.
+    ts_gemm, ts_wup = [], []
+    for _ in range(7):
+        ts_gemm.append(median_time(lambda: V @ H32.T, 1)[0])
+        ts_wup.append(median_time(lambda: w_update(V, H0, LAM, MU, var_V=var_V), 1)[0])
+    t_gemm, t_wup = statistics.median(ts_gemm), statistics.median(ts_wup)
+    r_w = statistics.median(w / g for w, g in zip(ts_wup, ts_gemm))
 
+    # (c) SACLS runs once before and twice after NMF (median of 3); NMF, at ~10 s, once.
+    def solve():
+        return sacls(V, K, LAM, MU, seed=SEED, tol=TOL)
+
+    t = time.perf_counter()
+    fit = solve()
+    ts_sacls = [time.perf_counter() - t]
     from sklearn.decomposition import NMF
     t = time.perf_counter()
     nmf = NMF(n_components=K, solver="cd", init="nndsvda")
@@ -77,10 +92,12 @@ def main():
     t_nmf = time.perf_counter() - t
     rms_nmf = rms(V, Wn, nmf.components_.astype(np.float64))
     del Wn
-
-    t = time.perf_counter()
-    fit = sacls(V, K, LAM, MU, seed=SEED, tol=TOL)
-    t_sacls = time.perf_counter() - t
+    for _ in range(2):
+        t = time.perf_counter()
+        again = solve()
+        ts_sacls.append(time.perf_counter() - t)
+        assert again.objective == fit.objective, "same input and seed must give the same result"
+    t_sacls = statistics.median(ts_sacls)
     rms_sacls = rms(V, fit.W, fit.H)
 
     # (d) tracemalloc counts every allocation numpy makes (data buffers included) from
@@ -91,19 +108,18 @@ def main():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
 
-    r_w = t_wup / t_gemm
     r_solve = t_sacls / t_nmf
     r_rms = rms_sacls / rms_nmf
     r_peak = peak / V.nbytes
     print(f"V: {N} x {M} float32 ({V.nbytes / 2**20:.0f} MiB), k = {K}, SACLS lam = {LAM}, mu = {MU} "
           f"(units of var(V)), tol = {TOL}")
     rows = [
-        ("(a) V @ H.T, median of 9", f"{t_gemm * 1e3:9.1f} ms", ""),
-        ("(b) SACLS W-update (all rows, all j), median of 5", f"{t_wup * 1e3:9.1f} ms",
-         f"{r_w:.2f}x (a)   goal <= 10"),
+        ("(a) V @ H.T, median of 7", f"{t_gemm * 1e3:9.1f} ms", ""),
+        ("(b) SACLS W-update (all rows, all j), median of 7", f"{t_wup * 1e3:9.1f} ms",
+         f"{r_w:.2f}x (a) (median of paired ratios)   goal <= 10"),
         ("(c) sklearn NMF cd/nndsvda", f"{t_nmf:9.2f} s",
          f"{nmf.n_iter_} iter, RMS {rms_nmf:.6f}"),
-        ("(c) SACLS full solve", f"{t_sacls:9.2f} s",
+        ("(c) SACLS full solve, median of 3", f"{t_sacls:9.2f} s",
          f"{fit.n_iter} full-data iter (sample {fit.params['sample_rows']} rows first), "
          f"converged={fit.converged}, RMS {rms_sacls:.6f}"),
         ("    time SACLS / NMF", f"{r_solve:9.3f}", "goal <= 0.2"),
@@ -115,7 +131,8 @@ def main():
     for name, val, note in rows:
         print(f"{name:<{w}}  {val}  {note}")
     print(f"(timings (a): {', '.join(f'{x * 1e3:.1f}' for x in ts_gemm)} ms; "
-          f"(b): {', '.join(f'{x * 1e3:.1f}' for x in ts_wup)} ms)")
+          f"(b): {', '.join(f'{x * 1e3:.1f}' for x in ts_wup)} ms; "
+          f"(c) SACLS: {', '.join(f'{x:.2f}' for x in ts_sacls)} s)")
     print(f"bench-acls: wupdate/gemm={r_w:.2f} solve/nmf={r_solve:.3f} rms/nmf={r_rms:.4f} peak/V={r_peak:.3f}")
 
 
