@@ -25,7 +25,7 @@ test: $(STAMP) package
 	  if [ $$rc -eq 5 ]; then echo 'make test: pytest collected no tests' >&2; fi; exit $$rc
 
 demo: $(STAMP)
-	$(PY) -m ist_addon synth --preset demo --out $(OUT)/capture
+	$(PY) -m ist_addon synth --preset demo --out $(OUT)/capture --force
 	$(PY) -m ist_addon inspect $(OUT)/capture --plot $(OUT)/coverage.png
 
 wheels/.stamp: Makefile blender_manifest.toml

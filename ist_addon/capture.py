@@ -26,12 +26,15 @@ DILIGENT_FILES = ("filenames.txt", "light_directions.txt")
 
 # ---------------------------------------------------------------- entry point
 
-def load_capture(path, *, color_space=None):
+def load_capture(path, *, color_space=None, require_images=True):
     """Read and validate a capture; return a `Capture` (no pixels read except the mask).
 
     path: a capture folder, its capture.json, a DiLiGenT folder, or an RTI .lp file.
     color_space: override for layouts that do not say ('linear' by default for
     DiLiGenT and .lp); for ist-capture it must agree with the manifest if given.
+    require_images=False (ist-capture only) accepts a manifest whose images do not
+    exist yet, e.g. a list of directions to relight: the size then comes from the
+    images that exist, or is 0 x 0 when none does.
     """
     p = Path(path).expanduser()
     if not p.exists():
@@ -41,7 +44,7 @@ def load_capture(path, *, color_space=None):
         raise CaptureError(p, f"unknown color_space {color_space!r} (expected 'linear' or 'srgb')")
     if p.is_dir():
         if (p / MANIFEST).is_file():
-            return _load_ist(p / MANIFEST, color_space)
+            return _load_ist(p / MANIFEST, color_space, require_images)
         if all((p / f).is_file() for f in DILIGENT_FILES):
             return _load_diligent(p, color_space)
         lps = sorted(p.glob("*.lp"))
@@ -52,7 +55,7 @@ def load_capture(path, *, color_space=None):
     if p.suffix.lower() == ".lp":
         return _load_lp(p, color_space)
     if p.suffix.lower() == ".json":
-        return _load_ist(p, color_space)
+        return _load_ist(p, color_space, require_images)
     if p.name in DILIGENT_FILES and all((p.parent / f).is_file() for f in DILIGENT_FILES):
         return _load_diligent(p.parent, color_space)
     raise CaptureError(p, "unknown capture file type (expected a folder, capture.json or .lp)")
@@ -186,7 +189,7 @@ def _read_mask(mask_file, size):
 
 # ---------------------------------------------------------------- ist-capture v1
 
-def _load_ist(manifest, color_space_override):
+def _load_ist(manifest, color_space_override, require_images=True):
     root = manifest.parent
     if not manifest.is_file():
         raise CaptureError(manifest, "manifest not found")
@@ -284,9 +287,10 @@ def _load_ist(manifest, color_space_override):
         if mask_file is None:
             raise CaptureError(manifest, f"mask path {m!r} escapes the capture folder {root}")
 
-    width, height = _image_headers(manifest, entries)
+    present = entries if require_images else [e for e in entries if e.file.is_file()]
+    width, height = _image_headers(manifest, present) if present else (0, 0)
     extras = {}
-    if mask_file is not None:
+    if mask_file is not None and width:
         mask = _read_mask(mask_file, (width, height))
         extras["mask"] = mask_file
     else:

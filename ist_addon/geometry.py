@@ -51,17 +51,22 @@ def _rows(capture, rows):
     return slice(start, max(start, stop))
 
 
+def plane_positions(height, width, size_m, rows=None):
+    """(n_rows, width, 3) float64 texel centres of a height x width grid on the sample
+    plane of size size_m (meters), for image rows `rows` (a slice; all by default)."""
+    sx, sy = size_m
+    rs = rows if rows is not None else slice(0, height)
+    r = np.arange(rs.start, rs.stop, dtype=np.float64)
+    c = np.arange(width, dtype=np.float64)
+    pos = np.zeros((r.size, width, 3), dtype=np.float64)
+    pos[..., 0] = (((c + 0.5) / width - 0.5) * sx)[None, :]
+    pos[..., 1] = ((0.5 - (r + 0.5) / height) * sy)[:, None]
+    return pos
+
+
 def texel_positions(capture, rows=None):
     """(H,W,3) float64 texel centres in the sample frame, meters (or only `rows`)."""
-    sx, sy = _size(capture)
-    W, H = capture.width, capture.height
-    rs = _rows(capture, rows)
-    r = np.arange(rs.start, rs.stop, dtype=np.float64)
-    c = np.arange(W, dtype=np.float64)
-    pos = np.zeros((r.size, W, 3), dtype=np.float64)
-    pos[..., 0] = (((c + 0.5) / W - 0.5) * sx)[None, :]
-    pos[..., 1] = ((0.5 - (r + 0.5) / H) * sy)[:, None]
-    return pos
+    return plane_positions(capture.height, capture.width, _size(capture), _rows(capture, rows))
 
 
 def directions(emitter, positions):

@@ -1,0 +1,351 @@
+"""Capture -> shade tree: the whole pipeline of Sections 3 and 4.4.2.
+
+1. Reflectance matrix on ~50 subsampled columns for every texel, and full rows for
+   ~100 random texels (matrix.subsample, Section 4.4.2).
+2. SACLS blending weights W for every texel (Section 4.2.2), K chosen by held-out
+   error when terms='auto'.
+3. Full-resolution tabular basis BRDFs on the isotropic grid from the ~100 full rows,
+   W fixed, with energy conservation (Sections 4.3.1, 4.4.2).
+4. Each basis BRDF -> a value-constrained (diffuse-like) term and a monotone
+   (specular) term (Section 4.3.2): f_l(theta_h) g_l(theta_d, phi_d, lambda)  [2D level]
+5. g_l -> s_l(theta_d, lambda) r_l(phi_d)                                    [1D level]
+
+The errors at each level are the paper's cosine-weighted RMS (Section 7) on the full
+rows' original observations.
+"""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import __version__
+from .errors import ISTError
+from .evaluate import eval_basis, eval_svbrdf, rgb_to_hsv
+from .factor import acls, factor_brdf, sacls
+from .factor.energy import energy_h_step
+from .factor.steps import HStats
+from .grid import IsoGrid
+from .pushpull import resample
+from .relight import CosineRMS
+from .tree import Basis, Leaf, ShadeTree, Term
+
+LEVELS = ("tabular", "2d", "1d")
+
+
+@dataclass
+class Options:
+    """The user's choices for the tree (decompose --help lists them)."""
+
+    terms: object = "auto"      # int K, or 'auto' (held-out error)
+    levels: str = "1d"          # deepest level: 'tabular' | '2d' | '1d'
+    color_on: str = "brdf"      # 'brdf' | 'weights'
+    curves: str = "rgb"         # 'rgb' | 'hsv' (1D colour curves)
+    lam: float = 100.0          # sparsity, units of var(V) (Section 4.2.2)
+    mu: float = 10.0            # sum-to-one, units of var(V)
+    seed: int = 0
+    max_terms: int = 5          # largest K tried by terms='auto'
+    n_columns: int = 50
+    n_rows: int = 100
+    conf_floor: float = 0.05    # confidence kept for push-pull-filled cells (Section 4.4.1)
+
+    def checked(self):
+        if self.terms != "auto":
+            try:
+                self.terms = int(self.terms)
+            except (TypeError, ValueError):
+                raise ISTError(f"terms must be a whole number or 'auto', got {self.terms!r}") from None
+            if not 1 <= self.terms <= 12:
+                raise ISTError(f"terms must be between 1 and 12, got {self.terms}")
+        for name, allowed in (("levels", LEVELS), ("color_on", ("brdf", "weights")),
+                              ("curves", ("rgb", "hsv"))):
+            if getattr(self, name) not in allowed:
+                raise ISTError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        for name in ("lam", "mu"):
+            v = float(getattr(self, name))
+            if not np.isfinite(v) or v < 0:
+                raise ISTError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not 1 <= int(self.max_terms) <= 12:
+            raise ISTError(f"max_terms must be between 1 and 12, got {self.max_terms}")
+        return self
+
+
+def _noop(stage, fraction, message="", objective=None):
+    pass
+
+
+# ---------------------------------------------------------------- step 2: weights
+
+def _rows_for_fit(V, C, color_on):
+    """The matrix SACLS factors, with every column scaled to unit RMS.
+
+    Colour on the BRDFs: a texel's row holds every (cell, channel); on the weights:
+    one row per (texel, channel), so W carries colour and H is gray. Scaling column j
+    by 1/d_j leaves W of an exact factorization unchanged (V D^-1 = W (H D^-1)) but
+    keeps a few bright specular columns from outweighing all the others in the least
+    squares, and makes lam and mu (units of var(V)) mean the same on any capture.
+    """
+    if color_on == "weights":
+        n, m = V.shape
+        re = lambda a: a.reshape(n, m // 3, 3).transpose(0, 2, 1).reshape(n * 3, m // 3)
+        V, C = re(V), re(C)
+    d = np.sqrt(np.sum(C * V.astype(np.float64) ** 2, axis=0) / np.maximum(C.sum(axis=0), 1e-12))
+    d = np.where(d > 0, d, 1.0)
+    return (V / d).astype(np.float32), C
+
+
+def choose_terms(V, C, opts, progress):
+    """terms='auto': K with the lowest held-out RMS on 10% of the entries (seeded),
+    preferring the smaller K when within 2% (Section 8 leaves this open)."""
+    rng = np.random.default_rng(opts.seed + 1)
+    held = (rng.random(C.shape) < 0.1) & (C > 0)
+    Ct = np.where(held, 0.0, C).astype(np.float32)
+    scores = {}
+    for K in range(1, opts.max_terms + 1):
+        fit = sacls(V, K, opts.lam, opts.mu, C=Ct, seed=opts.seed, n_restarts=2, max_iter=60)
+        R = (fit.W.astype(np.float64) @ fit.H)
+        d = np.where(held, (V - R) * C, 0.0)
+        scores[K] = float(np.sqrt(np.sum(d * d) / max(np.count_nonzero(held), 1)))
+        progress("terms", K / opts.max_terms, f"K={K}: held-out RMS {scores[K]:.4g}")
+    best = min(scores.values())
+    K = min(k for k, s in scores.items() if s <= 1.02 * best)
+    return K, scores
+
+
+# ---------------------------------------------------------------- step 3: tabular bases
+
+def _grid_rows(full, grid, capture):
+    """Full rows on the grid: observations are resampled by push-pull (Section 4.4.1)."""
+    if full.mode == "grid":
+        n = full.V.shape[0]
+        return full.V.reshape(n, grid.n_cells, 3), full.C.reshape(n, grid.n_cells, 3)
+    from .matrix import _centre_dirs
+    wi, wo = _centre_dirs(capture)
+    cells = full.cells
+    n = full.V.shape[0]
+    f = full.V.reshape(n, -1, 3)
+    c = full.C.reshape(n, -1, 3)
+    tex = np.repeat(np.arange(n), len(cells))
+    return resample(grid, np.tile(wi[cells], (n, 1)), np.tile(wo[cells], (n, 1)),
+                    f.reshape(-1, 3), c.reshape(-1, 3), tex=tex, n_tex=n)
+
+
+def tabular_bases(W_B, Vg, Cg, grid, conf_floor, color_on):
+    """H for the grid with W fixed, one exact energy-constrained H-step per channel
+    (Sections 4.3.1, 4.4.2). Returns rho (K, n_cells, 3) and its confidence."""
+    n, m, _ = Vg.shape
+    K = W_B.shape[1]
+    dw = grid.dw()
+    ok = grid.horizon_ok()
+    Ce = np.where(ok[None, :, None], np.maximum(Cg, conf_floor), 0.0)
+
+    def h_step(Wr, Vr, Cr):
+        st = HStats(K, m, weighted=True)
+        st.add(Wr.astype(np.float64), Vr.astype(np.float64), Cr.astype(np.float64) ** 2)
+        return energy_h_step(st.gram(), st.Bh, dw)[0].T
+
+    rho = np.zeros((K, m, 3))
+    if color_on == "brdf":
+        for ch in range(3):          # columns of different channels do not interact
+            rho[:, :, ch] = h_step(W_B, Vg[:, :, ch], Ce[:, :, ch])
+    else:                            # one gray basis, rows (texel, channel)
+        stack = lambda a: a.transpose(0, 2, 1).reshape(n * 3, m)
+        rho[:] = h_step(W_B, stack(Vg), stack(Ce))[:, :, None]
+    # Confidence of basis t in a cell: the mean data confidence, weighted by W's use of t.
+    wsum = np.abs(W_B).reshape(n, -1, K).sum(axis=1) if color_on == "weights" else np.abs(W_B)
+    wn = wsum / np.maximum(wsum.sum(0, keepdims=True), 1e-12)
+    conf = np.einsum("nt,nmc->tmc", wn, np.where(ok[None, :, None], Cg, 0.0))
+    return rho, np.clip(conf, 0.0, 1.0)
+
+
+# ---------------------------------------------------------------- steps 4-5: BRDF level
+
+def _axes(grid):
+    th, td, pd = grid.centres()
+    s = grid.shape
+    return (th.reshape(s)[:, 0, 0], td.reshape(s)[0, :, 0], pd.reshape(s)[0, 0, :])
+
+
+def brdf_terms(rho, conf, grid, opts):
+    """One basis: (2D terms, 1D terms) from its table (Section 4.3.2)."""
+    n_h, n_d, n_p = grid.shape
+    th, td, pd = _axes(grid)
+    Rho = rho.reshape(n_h, n_d * n_p * 3)
+    Cw = np.maximum(conf, 0.0).reshape(n_h, -1) * grid.horizon_ok().reshape(n_h, -1).repeat(3, axis=1)
+    bf = factor_brdf(Rho, Cw, n_terms=2, constant_term=0, monotone_terms=(1,), seed=opts.seed)
+    terms2, terms1 = [], []
+    for l, kind in ((0, "diffuse"), (1, "specular")):
+        g = bf.g[l].reshape(n_d, n_p, 3)
+        gc = Cw[:, :].reshape(n_h, n_d, n_p, 3).max(axis=0)
+        half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
+        terms2.append(Term(half + [Leaf(("theta_d", "phi_d"), (td, pd), g, role="g_d")], kind))
+        s, r = _rank1(g, gc, opts.seed)
+        space = "linear"
+        if opts.curves == "hsv":
+            s, space = rgb_to_hsv(s), "hsv"
+        terms1.append(Term(half + [Leaf(("theta_d",), (td,), s, space=space, role="s_theta_d"),
+                                   Leaf(("phi_d",), (pd,), r[:, None], role="r_phi_d")], kind))
+    return terms2, terms1, bf
+
+
+def _rank1(g, gc, seed):
+    """g(theta_d, phi_d, lambda) ~ s(theta_d, lambda) r(phi_d), r scaled to max 1 (1D level)."""
+    n_d, n_p, _ = g.shape
+    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    Cm = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    if not np.any(M > 0):
+        return np.zeros((n_d, 3)), np.ones(n_p)
+    fit = acls(M, 1, C=np.maximum(Cm, 1e-3).astype(np.float32), seed=seed, n_restarts=1, tol=1e-8)
+    r = fit.H[0]
+    s = fit.W[:, 0].astype(np.float64).reshape(n_d, 3)
+    top = r.max()
+    if top <= 0:
+        return np.zeros((n_d, 3)), np.ones(n_p)
+    return s * top, r / top
+
+
+# ---------------------------------------------------------------- energy and errors
+
+def basis_energy(basis, grid, use_tabular=False):
+    """(3,) sum_c rho_c dw_c per channel at the grid's cell centres (Section 4.3.1)."""
+    th, td, pd = grid.centres()
+    coords = {"theta_h": th, "theta_d": td, "phi_d": pd, "phi_h": np.zeros_like(th)}
+    rho = eval_basis(basis, coords, use_tabular=use_tabular)
+    w = grid.dw() * grid.horizon_ok()
+    return np.einsum("c,cl->l", w, np.broadcast_to(rho, (len(th), 3)))
+
+
+def _scale_leaf(leaf, s):
+    """Divide the function a leaf stands for by s (HSV: only V scales)."""
+    if leaf.space == "hsv":
+        leaf.values[..., 2] /= np.float32(s)
+    else:
+        leaf.values /= np.float32(s)
+
+
+def conserve_energy(levels, weights, grid):
+    """Move any excess energy of basis t into its weight map (T_t rho_t unchanged), so
+    that at every level sum_c rho_c dw_c <= 1 holds exactly (Section 4.3.1)."""
+    K = weights.shape[0]
+    for t in range(K):
+        e = [basis_energy(bases[t], grid, use_tabular=(lv == "tabular")).max()
+             for lv, bases in levels.items()]
+        s = max(e + [1.0])
+        if s <= 1.0:
+            continue
+        s *= 1.0 + 1e-6
+        for lv, bases in levels.items():
+            b = bases[t]
+            if lv == "tabular":
+                _scale_leaf(b.tabular, s)
+            for term in b.terms:
+                _scale_leaf(next(l for l in term.leaves if l.role in ("g_d", "s_theta_d")), s)
+        weights[t] *= np.float32(s)
+
+
+def level_errors(levels, weights, capture, full):
+    """Cosine-weighted RMS (Section 7) of each level on the full rows' observations."""
+    if full.mode != "observations":
+        return {}
+    from .matrix import _centre_dirs
+    wi, wo = _centre_dirs(capture)
+    cells = full.cells
+    n, nc = full.V.shape[0], len(cells)
+    W = capture.width
+    tex = full.texels[:, 0].astype(np.int64) * W + full.texels[:, 1]
+    E = np.array([capture.entries[c].intensity for c in cells], dtype=np.float64)
+    cos_i = np.clip(wi[cells, 2], 0.0, None)
+    scale = np.tile(E * cos_i[:, None], (n, 1))                         # (n*nc, 3)
+    orig = full.V.reshape(n * nc, 3) * scale
+    valid = full.C.reshape(n * nc, 3) > 0
+    wi_r, wo_r = np.tile(wi[cells], (n, 1)), np.tile(wo[cells], (n, 1))
+    out = {}
+    for lv, bases in levels.items():
+        tree = ShadeTree(weights=weights, bases=bases, level=lv)
+        pred = eval_svbrdf(tree, wi_r, wo_r, np.repeat(tex, nc), use_tabular=(lv == "tabular"))
+        acc = CosineRMS()
+        acc.add(orig, pred * scale, np.tile(cos_i, n), valid)
+        out[lv] = {"rms": acc.rms, "relative": acc.relative}
+    return out
+
+
+# ---------------------------------------------------------------- the pipeline
+
+def _weight_maps(sub, fit, K, capture, color_on):
+    H, W = capture.height, capture.width
+    weights = np.zeros((K, H * W, 3 if color_on == "weights" else 1), np.float32)
+    flat = sub.texels[:, 0].astype(np.int64) * W + sub.texels[:, 1]
+    if color_on == "brdf":
+        weights[:, flat, 0] = fit.W.T
+    else:
+        weights[:, flat, :] = fit.W.reshape(-1, 3, K).transpose(2, 0, 1)
+    return weights.reshape(K, H, W, -1)
+
+
+def decompose(capture, opts=None, progress=None, capture_hash=None):
+    """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
+    from .matrix import subsample
+    opts = (opts or Options()).checked()
+    progress = progress or _noop
+    grid = IsoGrid()
+    progress("matrix", 0.0, f"reading {capture.n_images} images")
+    sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=opts.n_rows, seed=opts.seed,
+                          progress=lambda d, t: progress("matrix", d / t, f"image {d}/{t}"))
+    Vf, Cf = _rows_for_fit(sub.V, sub.C, opts.color_on)
+    scores = None
+    if opts.terms == "auto":
+        K, scores = choose_terms(Vf, Cf, opts, progress)
+    else:
+        K = opts.terms
+    progress("weights", 0.0, f"SACLS with K={K}")
+    fit = sacls(Vf, K, opts.lam, opts.mu, C=Cf, seed=opts.seed)
+    progress("weights", 1.0, f"SACLS: {fit.n_iter} iterations", fit.objective[-1])
+
+    # W at the full rows' texels; tabular BRDFs from those rows (Section 4.4.2).
+    index = {rc: i for i, rc in enumerate(map(tuple, sub.texels.tolist()))}
+    rows_B = np.array([index[rc] for rc in map(tuple, full.texels.tolist())])
+    if opts.color_on == "brdf":
+        W_B = fit.W[rows_B]
+    else:
+        W_B = fit.W.reshape(-1, 3, K)[rows_B].reshape(-1, K)
+    progress("basis", 0.0, "resampling the full rows onto the grid")
+    Vg, Cg = _grid_rows(full, grid, capture)
+    rho, conf = tabular_bases(W_B, Vg, Cg, grid, opts.conf_floor, opts.color_on)
+    progress("basis", 1.0, f"{K} tabular basis BRDFs on a {'x'.join(map(str, grid.shape))} grid")
+
+    th, td, pd = _axes(grid)
+    gray = opts.color_on == "weights"
+    levels = {"tabular": [Basis([], tabular=Leaf(("theta_h", "theta_d", "phi_d"), (th, td, pd),
+                                                   rho[t].reshape(*grid.shape, 3)[..., :1 if gray else 3],
+                                                   role="tabular")) for t in range(K)]}
+    if opts.levels != "tabular":
+        levels["2d"], levels["1d"] = [], []
+        for t in range(K):
+            t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts)
+            if gray:
+                for term in t1 + t2:
+                    for leaf in term.leaves:
+                        leaf.values, leaf.space = leaf.values[..., :1].copy(), "linear"
+            levels["2d"].append(Basis(t2))
+            levels["1d"].append(Basis(t1))
+            progress("brdf", (t + 1) / K, f"basis {t + 1}/{K} factored")
+        if opts.levels == "2d":
+            del levels["1d"]
+    weights = _weight_maps(sub, fit, K, capture, opts.color_on)
+    conserve_energy(levels, weights, grid)
+    progress("errors", 0.0, "errors at each level")
+    errors = level_errors(levels, weights, capture, full)
+
+    bases = levels[opts.levels]
+    for b, tb in zip(bases, levels["tabular"]):
+        b.tabular = tb.tabular          # kept for reports and re-factoring
+    tree = ShadeTree(weights=weights, bases=bases, level=opts.levels, mask=capture.mask.copy(),
+                     size_m=capture.size_m)
+    tree.errors = {"levels": errors, "sacls_rms": fit.rms, "terms_scores": scores,
+                   "error_rows": int(full.V.shape[0])}
+    tree.options = {**asdict(opts), "terms": K, "terms_requested": opts.terms,
+                    "grid": grid.to_dict(), "matrix_mode": sub.mode}
+    tree.provenance = {"software": f"inverse-shade-trees {__version__}", "capture": str(capture.path),
+                       "capture_hash": capture_hash, "n_images": capture.n_images,
+                       "texels": [capture.height, capture.width]}
+    progress("errors", 1.0, "done")
+    return tree
