@@ -173,9 +173,12 @@ def brdf_terms(rho, conf, grid, opts):
     Cw = np.maximum(conf, 0.0).reshape(n_h, -1) * grid.horizon_ok().reshape(n_h, -1).repeat(3, axis=1)
     bf = factor_brdf(Rho, Cw, n_terms=2, constant_term=0, monotone_terms=(1,), seed=opts.seed)
     terms2, terms1 = [], []
+    C4 = Cw.reshape(n_h, n_d, n_p, 3)
     for l, kind in ((0, "diffuse"), (1, "specular")):
         g = bf.g[l].reshape(n_d, n_p, 3)
-        gc = Cw[:, :].reshape(n_h, n_d, n_p, 3).max(axis=0)
+        # How well the data determine each g cell: its weight in the 2D least squares.
+        f2 = bf.f[l] ** 2
+        gc = np.sqrt(np.einsum("h,hdpc->dpc", f2, C4 ** 2) / max(f2.sum(), 1e-300))
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
         terms2.append(Term(half + [Leaf(("theta_d", "phi_d"), (td, pd), g, role="g_d")], kind))
         s, r = _rank1(g, gc, opts.seed)
@@ -192,9 +195,9 @@ def _rank1(g, gc, seed):
     n_d, n_p, _ = g.shape
     M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
     Cm = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
-    if not np.any(M > 0):
+    if not np.any((M > 0) & (Cm > 0)):
         return np.zeros((n_d, 3)), np.ones(n_p)
-    fit = acls(M, 1, C=np.maximum(Cm, 1e-3).astype(np.float32), seed=seed, n_restarts=1, tol=1e-8)
+    fit = acls(M, 1, C=Cm.astype(np.float32), seed=seed, n_restarts=1, tol=1e-8)
     r = fit.H[0]
     s = fit.W[:, 0].astype(np.float64).reshape(n_d, 3)
     top = r.max()
