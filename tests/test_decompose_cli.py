@@ -1,0 +1,118 @@
+"""decompose and relight commands end to end on a tiny synthetic capture.
+
+The accuracy goals of the shade-tree issue are not asserted here; these tests check
+that the commands run, that the saved tree honours its constraints, that progress is
+machine-readable and that cancelling leaves nothing behind.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ist_addon.decompose import basis_energy
+from ist_addon.grid import IsoGrid
+from ist_addon.istfile import load_tree
+from ist_addon.synth import make_capture
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "ist_addon", *map(str, args)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600, **kw)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dc")
+    cap = make_capture(root / "cap", preset="tiny", seed=3)
+    out = root / "t.ist"
+    proc = _run("decompose", cap, "-o", out, "--terms", "2", "--progress", "json")
+    return cap, out, proc
+
+
+def test_decompose_writes_a_valid_tree_with_json_progress(tiny):
+    cap, out, proc = tiny
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    recs = [json.loads(line) for line in proc.stderr.splitlines() if line.startswith("{")]
+    stages = [r["stage"] for r in recs]
+    for s in ("matrix", "weights", "basis", "brdf", "errors"):
+        assert s in stages
+    fr = [r["fraction"] for r in recs]
+    assert fr == sorted(fr) and fr[-1] == 1.0
+    assert "cosine-weighted RMS" in proc.stdout
+    tree = load_tree(out)
+    assert tree.n_terms == 2 and tree.level == "1d"
+    assert (out / "weights" / "00.exr").is_file() and (out / "weights" / "01.exr").is_file()
+    assert set(tree.errors["levels"]) == {"tabular", "2d", "1d"}
+    assert tree.provenance["capture_hash"]
+
+
+def test_saved_tree_conserves_energy_and_is_monotone(tiny):
+    _, out, _ = tiny
+    tree = load_tree(out)
+    grid = IsoGrid()
+    for b in tree.bases:
+        assert basis_energy(b, grid).max() <= 1.0 + 1e-6
+        assert basis_energy(b, grid, use_tabular=True).max() <= 1.0 + 1e-6
+        spec = [t for t in b.terms if t.kind == "specular"]
+        assert spec
+        for t in spec:
+            f = next(l for l in t.leaves if l.role == "s_theta_h").values[:, 0]
+            assert np.all(np.diff(f) <= 1e-6)
+
+
+def test_relight_reproduces_the_capture_it_came_from(tiny, tmp_path):
+    cap, out, _ = tiny
+    proc = _run("relight", out, "--capture", cap, "--out", tmp_path / "rl", "--json")
+    assert proc.returncode == 0, proc.stderr
+    fig = json.loads(proc.stdout)["errors"]
+    assert fig["n_images"] == 24 and np.isfinite(fig["rms"])
+    assert fig["relative"] < 0.5          # a tiny capture: 24 images, 2 terms
+    assert len(list((tmp_path / "rl" / "images").glob("*.exr"))) == 24
+
+
+def test_relight_without_images_renders_directions_only(tiny, tmp_path):
+    cap, out, _ = tiny
+    doc = json.loads((cap / "capture.json").read_text())
+    doc["images"] = [dict(e, file=f"new/{i}.exr") for i, e in enumerate(doc["images"][:3])]
+    (tmp_path / "capture.json").write_text(json.dumps(doc))
+    proc = _run("relight", out, "--capture", tmp_path / "capture.json", "--out", tmp_path / "rl")
+    assert proc.returncode == 0, proc.stderr
+    assert "no captured images" in proc.stdout
+    assert sorted(p.name for p in (tmp_path / "rl" / "new").iterdir()) == ["0.exr", "1.exr", "2.exr"]
+
+
+def test_bad_options_and_existing_output_are_refused(tiny, tmp_path):
+    cap, out, _ = tiny
+    p = _run("decompose", cap, "-o", out)
+    assert p.returncode == 2 and "already exists" in p.stderr and "Traceback" not in p.stderr
+    p = _run("decompose", cap, "-o", tmp_path / "x.ist", "--terms", "many")
+    assert p.returncode == 2 and "terms must be" in p.stderr and "Traceback" not in p.stderr
+    p = _run("decompose", tmp_path / "nothing", "-o", tmp_path / "x.ist")
+    assert p.returncode == 2 and "not found" in p.stderr
+    assert not (tmp_path / "x.ist").exists()
+
+
+def test_sigterm_cancels_and_leaves_nothing(tmp_path):
+    cap = make_capture(tmp_path / "cap", preset="tiny", seed=4)
+    out = tmp_path / "t.ist"
+    proc = subprocess.Popen([sys.executable, "-m", "ist_addon", "decompose", str(cap), "-o", str(out),
+                             "--terms", "2", "--progress", "json"], cwd=ROOT,
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    # Wait until the pipeline has started working, then cancel.
+    for line in proc.stderr:
+        if '"stage": "basis"' in line:
+            break
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=120)[1]
+    assert proc.returncode == 130, rest
+    assert "cancelled" in rest and "Traceback" not in rest
+    assert sorted(os.listdir(tmp_path)) == ["cap"]
