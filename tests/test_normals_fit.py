@@ -74,6 +74,9 @@ def test_rotating_tangents_are_recovered_where_anisotropic(scene_fit):
     np.testing.assert_allclose(np.median(fit.alpha_y[iso]), ay, rtol=0.05)
     np.testing.assert_allclose(np.median(fit.rho_d[iso], axis=0), rd, rtol=0.05)
     assert np.all(fit.alpha_x >= fit.alpha_y)
+    theta_n, phi_n, psi = fit.angles
+    np.testing.assert_allclose(np.cos(theta_n), fit.normal[:, 2], atol=1e-9)
+    np.testing.assert_allclose(np.sin(theta_n) * np.sin(phi_n), fit.normal[:, 1], atol=1e-9)
     # maps come back as images
     nm, tm = fit.maps()
     assert nm.shape == (40, 40, 3) and tm.shape == (40, 40, 3)

@@ -8,7 +8,9 @@ Method (all texels of a chunk iterate together; no per-texel Python loop):
   ward.py), and log k_d, log k_s, log alpha_x, log alpha_y.  The frame is re-based
   after every accepted step, so the angles are always small and never singular.
 * Residual: sqrt(w) (I_model - Y) on the gray signal Y = channel mean of pixel / E;
-  w is the confidence (0 = ignored; a sample with any saturated channel is dropped).
+  w is the confidence (0 = ignored; a sample with any saturated channel is dropped),
+  also 0 for grazing samples (light or view beyond `max_angle` from the Lambertian
+  normal), which a Ward lobe explains worst.
 * Solver: per texel the 7x7 normal equations (J^T W J + lam diag(J^T W J)) d = -J^T W r
   are solved as one batch with np.linalg.solve on (n,7,7); each texel accepts or
   rejects its step and adapts its own lam.  Converged texels leave the active set.
@@ -69,9 +71,15 @@ class WardFit:
         return self.frames[..., 0]
 
     @property
+    def angles(self):
+        """(theta_n, phi_n, psi) (N,) each, radians: the normal's polar and azimuth angle
+        relative to +z and the tangent's angle about it (ward.frame_angles)."""
+        return W.frame_angles(self.frames)
+
+    @property
     def anisotropy(self):
-        """alpha_x / alpha_y (>= 1: fit_ward orders the lobe axes, see `canonical`)."""
-        return self.alpha_x / self.alpha_y
+        """max(alpha_x, alpha_y) / min(alpha_x, alpha_y) >= 1."""
+        return np.maximum(self.alpha_x, self.alpha_y) / np.minimum(self.alpha_x, self.alpha_y)
 
     def maps(self):
         """(normal map, tangent map) as (H,W,3) float32 images (zero outside the texels)."""
@@ -213,12 +221,15 @@ def lobe_bases(samples, sl, B, theta):
     return np.maximum(wi_l[..., 2], 0.0), spec
 
 
-def colour_equations(samples, sl, B, theta):
+def colour_equations(samples, sl, B, theta, use=None):
     """Per texel and channel, the 2x2 normal equations (a11, a12, a22, b1, b2), each
-    (n,C), of the confidence-weighted least squares for (k_d, k_s)."""
+    (n,C), of the confidence-weighted least squares for (k_d, k_s); `use` (n,M)
+    optionally restricts the samples (e.g. the non-grazing ones of the frame fit)."""
     diff, spec = lobe_bases(samples, sl, B, theta)
     Ic = samples.I[sl].astype(np.float64)
     wc = samples.conf[sl].astype(np.float64)
+    if use is not None:
+        wc = wc * use[..., None]
     return (np.einsum("nmc,nm,nm->nc", wc, diff, diff, optimize=True),
             np.einsum("nmc,nm,nm->nc", wc, diff, spec, optimize=True),
             np.einsum("nmc,nm,nm->nc", wc, spec, spec, optimize=True),
@@ -242,9 +253,9 @@ def nnls2(a11, a12, a22, b1, b2):
     return kd, ks
 
 
-def fit_colour(samples, sl, B, theta):
+def fit_colour(samples, sl, B, theta, use=None):
     """(rho_d, rho_s) (n,C) >= 0 per channel with frame and lobe widths fixed."""
-    a11, a12, a22, b1, b2 = colour_equations(samples, sl, B, theta)
+    a11, a12, a22, b1, b2 = colour_equations(samples, sl, B, theta, use)
     # a tiny ridge: a lobe (or diffuse term) with negligible energy at the samples
     # must not take a huge coefficient to fit rounding noise
     kd, ks = nnls2(a11 + 1e-6 * a22, a12, a22 + 1e-6 * a11, b1, b2)
@@ -253,9 +264,14 @@ def fit_colour(samples, sl, B, theta):
 
 # ---------------------------------------------------------------- driver
 
-def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iterations):
+def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iterations,
+               wide, use):
     """Starts, best per texel, final LM and colour for the texels `sl` (see fit_ward)."""
     wi, wo = samples.directions(sl)
+    if wi.ndim == 2 and wo.ndim == 2:
+        cols = np.any(w > 0, axis=0)      # images no texel of the chunk uses: skip them
+        if not cols.all():
+            wi, wo, Y, w = wi[cols], wo[cols], Y[:, cols], w[:, cols]
     normals = [n_l, highlight_normals(wi, wo, Y, w, n_l, kd)]
     if init_normals is not None:
         normals.append(init_normals)
@@ -314,8 +330,8 @@ def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iter
         Bf[ib], thf[ib], cf[ib], itf[ib], cvf[ib] = (Br[better], thr[better], cr[better],
                                                      itr[better], cvr[better])
         start[ib] = RETRY_START
-    Bf, thf = canonical(Bf, thf)
-    rho_d, rho_s = fit_colour(samples, sl, Bf, thf)
+    Bf, thf = canonical(Bf, thf, wide)
+    rho_d, rho_s = fit_colour(samples, sl, Bf, thf, use)
     return Bf, thf, cf, itf, cvf, start, rho_d, rho_s
 
 
@@ -337,7 +353,8 @@ def _grid_starts(wi, wo, Y, w, normals, kd, alpha0, run, psis=(0.0, np.pi / 3, 2
 
 def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha0=(0.3, 0.12),
              trim=(0.1, 0.1), init_normals=None, chunk=1024, tol=1e-6, dtype=np.float32,
-             workers=None, progress=None):
+             tangent_axis="wide", max_angle=np.radians(65.0), min_samples=16, workers=None,
+             progress=None):
     """Fit the Ward + Lambert BRDF with free frame at every texel of `samples` (Section 5).
 
     Starts: (1) each normal start (Lambertian photometric stereo with `trim` = (dark,
@@ -348,11 +365,27 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
     cost alone; the best of all per texel then runs up to `iterations` LM iterations.  Chunks of `chunk` texels run on `workers`
     threads (numpy releases the GIL; default: the CPU count, at most 8).
     progress(done, total) is called as chunks finish.
-    Returns a `WardFit` with alpha_x >= alpha_y (the tangent is the wider axis).
+    max_angle (radians): ignore samples whose light or view is farther than this from
+    the texel's Lambertian normal (grazing samples, where Fresnel and masking make real
+    lobes least Ward-like), unless fewer than min_samples confident ones would remain
+    (then the texel keeps all; e.g. the rim of a sphere seen by a fixed camera).
+    None keeps every sample.  The default, 65 degrees, took the synth package's
+    GGX + Fresnel materials from 6.4 to 1.5 degrees mean normal error and cost the
+    DiLiGenT ball 0.1 degree (1.79 -> 1.91).
+    tangent_axis: "wide" puts the tangent on the wider lobe axis (alpha_x >= alpha_y),
+    "narrow" on the narrower one (alpha_x <= alpha_y, e.g. brushed metal with the
+    tangent along the brushing direction).
+    Returns a `WardFit`.
     """
+    if tangent_axis not in ("wide", "narrow"):
+        raise ValueError(f"tangent_axis must be 'wide' or 'narrow', got {tangent_axis!r}")
     Y_all, w_all = samples.gray()
     n_l, rho_l, _ = lambertian_normals(samples, trim_dark=trim[0], trim_bright=trim[1])
     kd_all = 0.8 * rho_l.mean(axis=1) / np.pi
+    use = None
+    if max_angle is not None:
+        use = _not_grazing(samples, n_l, w_all, max_angle, min_samples)
+        w_all = w_all * use
     if init_normals is not None:
         init_normals = np.asarray(init_normals, dtype=np.float64).reshape(-1, 3)
     N = samples.n_texels
@@ -372,7 +405,8 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
     def one(sl):
         res = _fit_chunk(samples, sl, Y_all[sl], w_all[sl], n_l[sl], kd_all[sl],
                          None if init_normals is None else init_normals[sl], psis, alpha0,
-                         run, iterations)
+                         run, iterations, tangent_axis == "wide",
+                         None if use is None else use[sl])
         (out_B[sl], out_theta[sl], out_cost[sl], out_it[sl], out_conv[sl], out_start[sl],
          rho_d[sl], rho_s[sl]) = res
         return sl
@@ -398,11 +432,29 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
                    index=samples.index, shape=samples.shape)
 
 
-def canonical(B, theta):
-    """Order the lobe so alpha_x >= alpha_y (swap and turn the tangent by 90 degrees
-    where needed): (alpha_x, alpha_y, psi) and (alpha_y, alpha_x, psi + pi/2) are the
+def _not_grazing(samples, n_ref, w, max_angle, min_samples):
+    """(N,M) 0/1 weights: light and view within max_angle of n_ref (see fit_ward)."""
+    c = np.cos(max_angle)
+    keep = np.empty(w.shape, dtype=bool)
+    for s in range(0, len(n_ref), 8192):
+        sl = slice(s, min(s + 8192, len(n_ref)))
+        wi, wo = samples.directions(sl)
+        n = n_ref[sl]
+        ci = n @ wi.T if wi.ndim == 2 else np.einsum("ni,nmi->nm", n, wi)
+        co = n @ wo.T if wo.ndim == 2 else np.einsum("ni,nmi->nm", n, wo)
+        keep[sl] = (ci > c) & (co > c)
+    enough = ((keep & (w > 0)).sum(axis=1) >= min_samples)[:, None]
+    return np.where(enough, keep, True).astype(w.dtype)
+
+
+def canonical(B, theta, wide=True):
+    """Order the lobe so alpha_x >= alpha_y (wide=True: the tangent is the wider axis)
+    or alpha_x <= alpha_y (wide=False), swapping and turning the tangent by 90 degrees
+    where needed: (alpha_x, alpha_y, psi) and (alpha_y, alpha_x, psi + pi/2) are the
     same BRDF."""
     swap = theta[:, W.P_AX] < theta[:, W.P_AY]
+    if not wide:
+        swap = theta[:, W.P_AX] > theta[:, W.P_AY]
     B, theta = B.copy(), theta.copy()
     t, b = B[swap, :, 0].copy(), B[swap, :, 1].copy()
     B[swap, :, 0], B[swap, :, 1] = b, -t
