@@ -105,19 +105,27 @@ def run_check(data, subsample=0, seed=0, trim=(0.2, 0.1), fit_kwargs=None, log=p
     else:
         log("(b) baseline_lambertian_Normal_l2.mat not present: skipped")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     fit = fit_ward(smp, **(fit_kwargs or {}))
     out["ward_seconds"] = time.perf_counter() - t0
+    out["ward_cpu_seconds"] = time.process_time() - c0
     e = np.degrees(angular_error(fit.normal, g))
     out["ward"] = float(e.mean())
     out["ward_median"] = float(np.median(e))
     out["ward_p95"] = float(np.percentile(e, 95))
     log(f"(c) Ward + Lambert fit with free frame: mean {out['ward']:.2f} deg, median "
         f"{out['ward_median']:.2f}, 95th percentile {out['ward_p95']:.2f}; "
-        f"fit time {out['ward_seconds']:.1f} s for {smp.n_texels} pixels x {cap.n_images} images")
+        f"fit time {out['ward_seconds']:.1f} s wall, {out['ward_cpu_seconds']:.1f} s CPU, for "
+        f"{smp.n_texels} pixels x {cap.n_images} images")
     log(f"    median alpha_x {np.median(fit.alpha_x):.3f}, alpha_y {np.median(fit.alpha_y):.3f}, "
         f"rho_s (gray) {np.median(fit.rho_s.mean(1)):.3f}, rho_d {np.median(fit.rho_d, 0).round(3)}; "
         f"converged {fit.converged.mean():.1%}")
+    lobe = fit.rho_s.mean(1) > 0.01
+    if lobe.any():
+        log(f"    {int(lobe.sum())} pixels with a fitted lobe (rho_s > 0.01): median alpha "
+            f"{np.median(np.sqrt(fit.alpha_x[lobe] * fit.alpha_y[lobe])):.3f}, anisotropy "
+            f"{np.median(fit.anisotropy[lobe]):.2f}, rho_s {np.median(fit.rho_s[lobe].mean(1)):.3f}, "
+            f"normal error {e[lobe].mean():.2f} deg")
     return out
 
 
