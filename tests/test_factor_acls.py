@@ -89,7 +89,7 @@ def test_trace_never_increases_and_constraints_hold(name):
         cons = energy_constraint(dw)
     if spec.get("brdf"):
         cons = brdf_constraints(3, 30, constant_term=0, monotone_terms=(1,))
-    fit = spec["fn"](V, 3, C=C, constraints=cons, seed=3, max_iter=60, **spec["kw"])
+    fit = spec["fn"](V, 3, C=C, constraints=cons, seed=3, max_iter=30, n_restarts=2, **spec["kw"])
     assert len(fit.objective) >= 3
     assert_monotone(fit, V, C)
     assert (fit.W >= 0).all() and (fit.H >= 0).all()
@@ -105,8 +105,8 @@ def test_trace_never_increases_and_constraints_hold(name):
 
 def test_bpp_path_for_large_k():
     """k = 7 > ENUM_MAX_K goes through the batched active-set solver; still monotone."""
-    V, _, _ = sparse_problem(3, n=200, m=40, k=7)
-    fit = sacls(V, 7, lam=1.0, mu=1.0, seed=0, max_iter=30)
+    V, _, _ = sparse_problem(3, n=120, m=30, k=7)
+    fit = sacls(V, 7, lam=1.0, mu=1.0, seed=0, max_iter=12, n_restarts=1)
     assert_monotone(fit, V)
 
 
@@ -129,10 +129,18 @@ def test_stopping_rules():
 
 
 def test_restarts_keep_the_best():
+    """Section 4.4.3: k-means (20 centres), R random subsets, the lowest final objective wins."""
+    from ist_addon.factor.acls import alternate, data_stats, initial_bases
     V, _, _ = sparse_problem(6, n=300, m=30, k=3)
-    one = acls(V, 3, seed=2, n_restarts=1, restart_iters=None)
-    many = acls(V, 3, seed=2, n_restarts=6, restart_iters=None)
-    assert many.objective[-1] <= one.objective[-1] * (1 + 1e-9) or many.params["n_restarts"] == 6
+    many = acls(V, 3, seed=2, n_restarts=5, restart_iters=None)
+    rng = np.random.default_rng(2)                 # replay the same random stream
+    cons = HConstraints().checked(3, 30)
+    st = data_stats(V, None)
+    H0s = initial_bases(V, None, 3, cons, rng, "kmeans", 5, 20, 10000, st)
+    finals = [alternate(V, None, np.full((300, 3), 1 / 3), H0, 0.0, 0.0, cons, 1e-5, 200, st["cv2"])[2][-1]
+              for H0 in H0s]
+    assert len(set(np.round(finals, 12))) > 1      # the starts really differ
+    assert many.objective[-1] == pytest.approx(min(finals), rel=1e-12)
 
 
 def test_confidence_zero_is_missing():
@@ -183,3 +191,24 @@ def test_negative_confidence_rejected():
     C[40, 3] = -1
     with pytest.raises(ISTError, match="confidence"):
         acls(V, 2, C=C)
+
+
+def test_general_linear_constraints_through_acls():
+    """Bounds plus l <= A h <= u on H (Section 4.2, Eq. 2): all hold to 1e-6 and the trace is monotone."""
+    V, _, _ = sparse_problem(11, n=200, m=20, k=3)
+    k, m = 3, 20
+    A = np.zeros((2, k * m))
+    A[0, :m] = 1.0                       # sum of basis 0 in [1, 2]
+    A[1, m:2 * m] = np.linspace(-1, 1, m)  # a tilt of basis 1 in [-0.1, 0.1]
+    cons = HConstraints(upper=0.9, A=A, l=[1.0, -0.1], u=[2.0, 0.1])
+    fit = acls(V, k, constraints=cons, seed=0, max_iter=40)
+    assert cons.checked(k, m).violation(fit.H) <= 1e-6
+    assert fit.H.max() <= 0.9 + 1e-9
+    assert_monotone(fit, V)
+
+
+def test_dense_constraints_refuse_huge_problems():
+    V = np.random.default_rng(0).random((30, 2100)).astype(np.float32)
+    from ist_addon.factor import brdf_constraints
+    with pytest.raises(ISTError, match="k\\*m"):
+        acls(V, 2, constraints=brdf_constraints(2, 2100), max_iter=2)

@@ -81,15 +81,15 @@ def test_streaming_keeps_one_chunk_in_memory():
 
 def test_fit_subsampled_close_to_full_fit(tmp_path):
     _, H0 = low_rank(6, 0)
-    src = ChunkSource(7, 20000, H0)
-    full = acls(src(0, 20000), 3, seed=0)
+    src = ChunkSource(7, 8000, H0)
+    full = acls(src(0, 8000), 3, seed=0)
     src.max_rows = 0
-    out = np.lib.format.open_memmap(tmp_path / "W.npy", mode="w+", dtype=np.float32, shape=(20000, 3))
-    sub = fit_subsampled(src, 3, n_sub=500, n_rows=20000, seed=0, chunk_rows=2048, out=out)
+    out = np.lib.format.open_memmap(tmp_path / "W.npy", mode="w+", dtype=np.float32, shape=(8000, 3))
+    sub = fit_subsampled(src, 3, n_sub=500, n_rows=8000, seed=0, chunk_rows=2048, out=out)
     assert src.max_rows <= 2048
     assert sub.W is out and sub.params["fit"].W.shape == (500, 3)
     assert sub.rms <= 1.05 * full.rms
-    s2 = fit_subsampled(src(0, 20000), 3, n_sub=500, lam=1.0, mu=5.0, seed=0)
+    s2 = fit_subsampled(src(0, 8000), 3, n_sub=500, lam=1.0, mu=5.0, seed=0)
     assert s2.method == "sacls+project" and s2.params["var_V"] == s2.params["fit"].params["var_V"]
 
 

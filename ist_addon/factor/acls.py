@@ -18,7 +18,7 @@ from .constraints import HConstraints
 from .kmeans import kmeans
 from .result import Factorization
 from .source import CHUNK_ROWS, array_chunks, as_array2d
-from .steps import HStats, WStep, h_step, penalty, scale_invariant, scale_step
+from .steps import DENSE_MAX_VARS, HStats, WStep, h_step, penalty, scale_invariant, scale_step
 
 
 def as_rng(seed):
@@ -201,6 +201,9 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     if not isinstance(cons, HConstraints):
         raise ISTError("constraints must be an HConstraints")
     cons = cons.checked(k, m)
+    if cons.dense and k * m > DENSE_MAX_VARS:
+        raise ISTError(f"general constraints on H are solved densely: k*m = {k * m} exceeds {DENSE_MAX_VARS}; "
+                       "subsample the columns (Section 4.4.2) or use only bounds and energy constraints")
     if not isinstance(n_restarts, numbers.Integral) or n_restarts < 1:
         raise ISTError(f"n_restarts must be an integer >= 1; got {n_restarts!r}")
     stats = data_stats(V, C, chunk_rows)
