@@ -212,3 +212,14 @@ def test_dense_constraints_refuse_huge_problems():
     from ist_addon.factor import brdf_constraints
     with pytest.raises(ISTError, match="k\\*m"):
         acls(V, 2, constraints=brdf_constraints(2, 2100), max_iter=2)
+
+
+def test_sacls_with_per_channel_energy():
+    V, _, _ = sparse_problem(12, n=200, m=30, k=3)
+    dw = np.zeros((3, 30))
+    for ch in range(3):
+        dw[ch, ch::3] = 1.5
+    fit = sacls(V, 3, lam=1.0, mu=5.0, constraints=energy_constraint(dw), seed=0, max_iter=30, n_restarts=2)
+    e = fit.H @ dw.T
+    assert e.max() <= 1 + 1e-6 and e.max() > 0.999
+    assert_monotone(fit, V)

@@ -153,3 +153,31 @@ def test_constraint_validation():
         brdf_constraints(2, 10, 0, (0,))
     with pytest.raises(ISTError):
         brdf_constraints(2, 10, 0, (2,))
+
+
+def test_energy_per_colour_channel():
+    """dw as (p, m): one energy row per channel (columns interleaved as cells x RGB)."""
+    rng = np.random.default_rng(9)
+    k, cells = 2, 6
+    m = 3 * cells
+    W = rng.random((25, k))
+    V = rng.random((25, m)) * 5
+    st = HStats(k, m)
+    st.add(W, V)
+    dw = np.zeros((3, m))
+    for ch in range(3):
+        dw[ch, ch::3] = rng.random(cells) * 0.3
+    Ht, nu = energy_h_step(st.gram(), st.Bh, dw)
+    H = Ht.T
+    assert nu.shape == (3, k) and (nu > 0).sum() >= 2
+    assert (H @ dw.T).max() <= 1 + 1e-9 and (H >= 0).all()
+    A, l, u = HConstraints(dw=dw).checked(k, m).general_rows(k, m)
+    Q = np.zeros((k * m, k * m))
+    G = st.gram()
+    for a in range(k):
+        for b in range(k):
+            Q[a * m + np.arange(m), b * m + np.arange(m)] = G[a, b]
+    ref = slsqp(Q, st.Bh.T.ravel(), A, l, u, np.zeros(k * m), np.full(k * m, np.inf))
+    assert rel(H.ravel(), ref) < 1e-6
+    cons = energy_constraint(dw).checked(k, m)
+    assert cons.violation(H) <= 1e-9 and cons.violation(H * 1.01) > 0

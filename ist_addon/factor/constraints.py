@@ -3,7 +3,9 @@
 `HConstraints` holds everything the H-update must respect:
 - bounds `lower <= H <= upper` (default H >= 0, the non-negativity of ACLS, Section 4.2.1);
 - energy conservation of each basis BRDF (Section 4.3.1, Eq. 6): sum_i H_ji dw_i <= 1,
-  with dw the solid-angle weight of each column. Reciprocity is a property of the
+  with dw the solid-angle weight of each column; dw may also be (p, m), p energy rows
+  per basis (e.g. one per colour channel, zero on the other channels' columns).
+  Reciprocity is a property of the
   parameterization (phi_d + pi -> phi_d), not a constraint here;
 - general rows `l <= A h <= u` on h = H.ravel() (row-major, index j * m + i). The BRDF
   level builds its value and monotonicity constraints this way (Section 4.3.2).
@@ -39,9 +41,10 @@ class HConstraints:
             raise ISTError("HConstraints: upper < lower for some entry of H")
         dw = None
         if self.dw is not None:
-            dw = np.asarray(self.dw, dtype=np.float64).ravel()
-            if dw.shape != (m,):
-                raise ISTError(f"HConstraints.dw has {dw.size} solid angles; V has {m} columns")
+            dw = np.atleast_2d(np.asarray(self.dw, dtype=np.float64))
+            if dw.ndim != 2 or dw.shape[1] != m:
+                raise ISTError(f"HConstraints.dw has shape {np.shape(self.dw)}; V has {m} columns, "
+                               "so dw must be (m,) or (p, m)")
             if np.any(dw < 0) or not np.all(np.isfinite(dw)):
                 raise ISTError("HConstraints.dw: solid angles must be finite and >= 0")
         A = l = u = None
@@ -67,8 +70,10 @@ class HConstraints:
         return self.A is not None or not self.plain_bounds
 
     def energy(self, H):
-        """Energy of each basis row, sum_i H_ji dw_i (Section 4.3.1, Eq. 6)."""
-        return H @ self.dw if self.dw is not None else np.zeros(H.shape[0])
+        """Energy of each basis row, sum_i H_ji dw_i (Section 4.3.1, Eq. 6): the largest over energy rows."""
+        if self.dw is None:
+            return np.zeros(H.shape[0])
+        return (H @ np.atleast_2d(self.dw).T).max(1)
 
     def general_rows(self, k, m):
         """(A, l, u) of the general rows plus the energy rows, or (None, None, None)."""
@@ -78,12 +83,14 @@ class HConstraints:
             ls.append(self.l)
             us.append(self.u)
         if self.dw is not None:
-            E = np.zeros((k, k * m))
+            dw = np.atleast_2d(self.dw)
+            p = dw.shape[0]
+            E = np.zeros((k * p, k * m))
             for j in range(k):
-                E[j, j * m:(j + 1) * m] = self.dw
+                E[j * p:(j + 1) * p, j * m:(j + 1) * m] = dw
             As.append(E)
-            ls.append(np.full(k, -np.inf))
-            us.append(np.ones(k))
+            ls.append(np.full(k * p, -np.inf))
+            us.append(np.ones(k * p))
         if not As:
             return None, None, None
         return np.concatenate(As), np.concatenate(ls), np.concatenate(us)
@@ -118,7 +125,7 @@ class HConstraints:
 
 
 def energy_constraint(dw):
-    """Energy conservation with solid-angle weights dw (Section 4.3.1, Eq. 6), H >= 0."""
+    """Energy conservation with solid-angle weights dw, (m,) or (p, m) (Section 4.3.1, Eq. 6), H >= 0."""
     return HConstraints(dw=np.asarray(dw, dtype=np.float64))
 
 
