@@ -176,7 +176,7 @@ def initial_bases(V, C, k, cons, rng, init, n_restarts, kmeans_k, kmeans_sample,
 
 
 def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0, tol=1e-5,
-          max_iter=200, n_restarts=4, restart_iters=8, kmeans_k=20, kmeans_sample=10000,
+          max_iter=200, n_restarts=4, restart_iters=5, kmeans_k=20, kmeans_sample=5000,
           sample_rows=16384, extrapolate=True, chunk_rows=CHUNK_ROWS, method="sacls"):
     """Sparse ACLS (Section 4.2.2, Eq. 3-5) with confidence C (Section 4.4.1) and constraints on H.
 
