@@ -48,7 +48,7 @@ import numpy as np
 
 from .errors import ISTError
 from .grid import IsoGrid, make_grid, rusink_features
-from .pushpull import resample
+from .pushpull import centre_preweight, horizon_ok, preweight, resample
 from .rusink import fold_phi_d, to_frame, to_rusink
 
 MODES = ("auto", "observations", "grid")
@@ -173,7 +173,7 @@ def select_cells(capture, grid, n_columns=50, sigma=0.5, w_full=1.0):
     one = np.ones((int(ok.sum()), 1))
     W, _ = splat(x, one, one, grid.shape, grid.periodic, tex=tex[ok], n_tex=len(probes),
                  sigma=sigma, order=0)
-    score = np.minimum(W[:, :, 0] / w_full, 1.0).mean(axis=0) * grid.horizon_ok()
+    score = np.minimum(W[:, :, 0] / w_full, 1.0).mean(axis=0) * horizon_ok(grid)
     good = np.nonzero(score >= 0.5)[0]
     if len(good) < n_columns:
         order = np.argsort(-score, kind="stable")
@@ -346,7 +346,7 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
         return A, B
 
     # ---------------- grid mode
-    hz = grid.horizon_ok()
+    hz = horizon_ok(grid)
     all_cols = colsA is None
     gather_A = all_cols                       # full grid for texA: gather raw samples
     if not all_cols:
@@ -403,6 +403,7 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
                 wi = frames.local(o.wi[idx], rr[idx], cc[idx])
                 wo = frames.local(o.wo[idx], rr[idx], cc[idx])
                 x = grid.coords(wi, wo)
+                pw = preweight(wi, wo).astype(np.float32)      # g = f_r cos^2(theta_d)
                 base = np.rint(x).astype(np.int64)
                 for off in offs:
                     kk = base + off
@@ -421,7 +422,7 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
                     tgt = ti[idx[hit]] * n_sel + s_in[s_in >= 0]
                     wgt = (g[:, None] * o.conf[idx[hit]]).astype(np.float32)
                     np.add.at(WA, tgt, wgt)
-                    np.add.at(WVA, tgt, wgt * o.f_r[idx[hit]])
+                    np.add.at(WVA, tgt, wgt * o.f_r[idx[hit]] * pw[hit, None])
         for key, G in (gathered.items() if all_cols else ()):
             for ri, r in enumerate(G["rows"]):
                 sel = np.nonzero(G["inv"] == ri)[0]
@@ -470,6 +471,7 @@ def _stream(capture, mode, grid, colsA, texA, texB, progress, sigma, w_full, ord
         WA = WA.reshape(nA, n_sel, 3)
         WVA = WVA.reshape(nA, n_sel, 3)
         VA = np.divide(WVA, WA, out=np.zeros_like(WVA), where=WA > 0)
+        VA /= centre_preweight(grid).astype(np.float32)[colsA][None, :, None]
         del WVA
         CA = np.minimum(WA / np.float32(w_full), 1.0)
         del WA

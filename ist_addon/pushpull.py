@@ -6,63 +6,146 @@ confidence with each matrix cell that is proportional to its total weight at the
 top-level of the reconstruction pyramid.  The confidence of cells that correspond to
 incident or reflected directions below the horizon are set to zero."
 
-The three steps, all vectorized over a leading texel axis T and a trailing channel
-axis (RGB), on an N-dimensional grid (3-D isotropic, 4-D anisotropic, see grid.py):
+All steps are vectorized over a leading texel axis T and a trailing channel axis (RGB),
+on an N-dimensional grid (3-D isotropic, 4-D anisotropic, see grid.py):
 
+0. **Pre-weighting** (`resample`): each cell is estimated twice, from g = f_r cos^2(theta_d)
+   (then divided by cos^2(theta_d) of the cell centre, exact: theta_d is a grid axis)
+   and from f_r itself; the cell keeps the one whose slope fit (step 1) has the smaller
+   weighted residual, i.e. the locally more linear one (ties: g).  cos^2(theta_d) =
+   cos_i cos_o at the specular configuration, the 1 / (4 cos_i cos_o) of microfacet
+   models: toward grazing theta_d a specular f_r grows by ~10% per degree, its g by ~1%,
+   while a Lambertian f_r is flat and its g is not.
 1. **Splat** (`splat`): every sample at fractional cell coordinate x (cell centres at
-   integers) adds weight g = c * exp(-|k - x|^2 / (2 sigma^2)) and g * f_r to the
-   cells k within `radius` cells of round(x) on every axis (c: the sample's own
-   confidence, 0 for saturated pixels).  sigma is in *cell units*, so on the warped
-   theta_h axis the kernel is automatically narrow (in radians) near the specular peak,
-   where cells are narrow, and wide in the smooth tail.  Periodic axes (phi_d) wrap;
-   other axes drop taps outside the grid.
-2. **Push** (`push_pull`): level r+1 halves every axis; each coarse cell sums the
-   clamped weights min(w, 1) of its (up to 2^D) children and their weighted mean value.
+   integers) adds weight w = c * exp(-|k - x|^2 / (2 sigma^2)) to the cells k within
+   `radius` cells of round(x) on every axis (c: the sample's own confidence, 0 for
+   saturated pixels).  sigma is in *cell units*, so on the warped theta_h axis the kernel
+   is narrow (in radians) near the specular peak and wide in the smooth tail.  Periodic
+   axes (phi_d) wrap; other axes drop taps outside the grid.  The cell value (order 1) is
+   the w-weighted mean of v_s - b . (x_s - k): the samples moved to the centre along a
+   slope b, fitted by Gaussian-weighted (sigma_slope = 1 cell) least squares over a wider
+   ball of offsets (|o| <= radius_slope = 2.5 cells).  With about one sample per cell the
+   kernel alone cannot fit a slope; the ball can, and the slope removes the first-order
+   error of moving a sample up to half a cell (order 0: the plain weighted mean of g).
+2. **Push** (`push_pull`): level r+1 halves every axis; each coarse cell sums the clamped
+   weights min(w, 1) of its (up to 2^D) children and their weighted mean value.
 3. **Pull**: from the coarsest level down, a cell keeps its own value in proportion to
-   its clamped weight and takes the rest from the coarser level interpolated
-   (separable linear) at its centre: v_r = w v_r + (1 - w) up(v_{r+1}), w = min(w_r, 1).
-   Every cell of the output then has a value as soon as any sample exists.
+   its clamped weight and takes the rest from the coarser level interpolated (separable
+   linear) at its centre: v_r = w v_r + (1 - w) up(v_{r+1}), w = min(w_r, 1).  At the
+   finest level w = min(1, W / w_own), w_own = 0.5 w_full: a first-order estimate from
+   that much weight beats a blend with the zeroth-order coarser value.
 
-**Confidence.**  The output (finest) level is the top of the reconstruction pyramid;
-a cell's confidence is its accumulated splat weight there divided by `w_full` and
-clipped: conf = min(1, W / w_full).  With the default w_full = 1, one exact sample at
-the cell centre, or a few nearby ones, make a cell fully trusted; a cell filled only by
-the pull from coarser levels has small or zero confidence, which is what the
-confidence-weighted ACLS (Eq. 7) needs to treat it as missing data.
+**Confidence.**  The output level is the top of the reconstruction pyramid; a cell's
+confidence is its accumulated splat weight there divided by `w_full` and clipped:
+conf = min(1, W / w_full), 0 below the horizon.  One exact sample at the cell centre, or
+a few nearby ones, make a cell fully trusted; a cell filled only by the pull has small or
+zero confidence: missing data for the confidence-weighted ACLS (Eq. 7).
 
 **Measured accuracy** (tests/test_pushpull.py; 4,000 scattered samples, 45% near the
-mirror direction, paper grid 100 x 30 x 15, defaults sigma = 0.5, radius 1, order 1):
-cells with conf > 0.5 match the analytic BRDF at the cell centres to 1.2% relative RMS
-(metallic GGX alpha 0.2 + Lambert) and 0.6% (rough dielectric GGX alpha 0.45 +
-Lambert) for theta_d <= 60 degrees, but 6-7% over all confident cells: toward grazing
-theta_d the Fresnel and 1/cos factors change by more than 5% across one 3-degree cell,
-and the confident cells there are estimated from samples up to half a cell away.
+mirror direction, paper grid 100 x 30 x 15, 5,527 cells with conf > 0.5): relative RMS
+against the analytic BRDF at the cell centres over *all* confident cells 0.74% (metallic
+GGX alpha 0.2 + Lambert), 1.1% (dielectric GGX alpha 0.45 + Lambert), 0.80% (dielectric
+GGX alpha 0.2 + Lambert), 0.23% (Lambert); the plain Gaussian local-linear splat with
+Gortler's pull gave 6.2%, 6.8%, 11.9%, 0%.  The error left is in a few grazing cells
+(theta_d ~ 80 deg, the sampling limit) whose value rests on one or two samples.
 """
+
+from functools import lru_cache
 
 import numpy as np
 
 
-def _tap_offsets(ndim, radius):
+def _tap_offsets(ndim, radius, r2max=None):
+    """Integer offsets in [-radius, radius]^ndim, optionally only those with |o|^2 <= r2max."""
     r = np.arange(-radius, radius + 1)
     grids = np.meshgrid(*([r] * ndim), indexing="ij")
-    return np.stack([g.ravel() for g in grids], axis=-1)  # (taps, ndim)
+    offs = np.stack([g.ravel() for g in grids], axis=-1)  # (taps, ndim)
+    if r2max is not None:
+        offs = offs[np.sum(offs * offs, axis=1) <= r2max]
+    return offs
+
+
+def preweight(wi, wo):
+    """cos^2(theta_d) of direction pairs (..., 3): (1 + wi.wo) / 2, as cos theta_d = |wi + wo| / 2."""
+    wi = np.asarray(wi, dtype=np.float64)
+    wo = np.asarray(wo, dtype=np.float64)
+    return np.clip(0.5 * (1.0 + np.sum(wi * wo, axis=-1)), 0.0, 1.0)
+
+
+@lru_cache(maxsize=8)
+def _centre_cache(grid):
+    pw = np.cos(np.asarray(grid.centres()[-2], dtype=np.float64)) ** 2   # the theta_d axis
+    hz = np.asarray(grid.horizon_ok(), dtype=bool)
+    pw.setflags(write=False)
+    hz.setflags(write=False)
+    return pw, hz
+
+
+def centre_preweight(grid):
+    """(n_cells,) cos^2(theta_d) at the cell centres of an IsoGrid / AnisoGrid (cached)."""
+    return _centre_cache(grid)[0]
+
+
+def horizon_ok(grid):
+    """grid.horizon_ok(), cached per grid (read-only)."""
+    return _centre_cache(grid)[1]
+
+
+def _spd_solve(A, B):
+    """Solve A X = B for a batch of small SPD matrices A (U, d, d), B (U, d, k):
+    Cholesky unrolled over d and vectorized over U (far faster than batched LAPACK)."""
+    d = A.shape[1]
+    L = np.zeros_like(A)
+    for j in range(d):
+        s = A[:, j, j] - np.sum(L[:, j, :j] ** 2, axis=1)
+        L[:, j, j] = np.sqrt(np.maximum(s, 1e-300))
+        for i in range(j + 1, d):
+            L[:, i, j] = (A[:, i, j] - np.sum(L[:, i, :j] * L[:, j, :j], axis=1)) / L[:, j, j]
+    Y = np.empty_like(B)
+    for i in range(d):                            # L Y = B
+        Y[:, i] = (B[:, i] - np.einsum("uj,ujk->uk", L[:, i, :i], Y[:, :i])) / L[:, i, i, None]
+    X = np.empty_like(B)
+    for i in range(d - 1, -1, -1):                # L^T X = Y
+        X[:, i] = (Y[:, i] - np.einsum("uj,ujk->uk", L[:, i + 1:, i], X[:, i + 1:])) / L[:, i, i, None]
+    return X
+
+
+def _pairs(x, t, shape, periodic, offs, n_cells, strides):
+    """(target flat index, x - k, source sample, offset index) of every in-grid tap."""
+    ndim = x.shape[1]
+    base = np.rint(x).astype(np.int64)
+    tg, dxs, src, oid = [], [], [], []
+    for j, off in enumerate(offs):
+        k = base + off
+        ok = np.ones(len(k), dtype=bool)
+        for a in range(ndim):
+            if periodic[a]:
+                k[:, a] %= shape[a]
+            else:
+                ok &= (k[:, a] >= 0) & (k[:, a] < shape[a])
+        idx = np.nonzero(ok)[0]
+        tg.append(t[idx] * n_cells + k[idx] @ strides)
+        dxs.append(x[idx] - (base[idx] + off))
+        src.append(idx)
+        oid.append(np.full(len(idx), j, dtype=np.int32))
+    return (np.concatenate(tg), np.concatenate(dxs), np.concatenate(src), np.concatenate(oid))
 
 
 def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5,
-          radius=1, order=1, ridge=0.01):
+          radius=1, order=1, ridge=1e-3, sigma_slope=1.0, radius_slope=2.5, resid=False):
     """Gaussian splat of scattered samples onto the finest grid level.
 
     coords (N, D) fractional cell coordinates; values, weights (N, C); tex (N,) texel
     index in [0, n_tex) (None: all samples belong to texel 0).  Returns (W, V), each
     (n_tex, n_cells, C) float32: the accumulated kernel weight and the cell's value.
 
-    order 0: V = sum(g f) / sum(g), the Gaussian-weighted mean (Gortler et al.).
-    order 1: V = a of the weighted local linear fit f ~ a + b.(x - k) over the samples
-    in the kernel footprint (ridge `ridge` * sum(g) on b, in cells^2), clamped to the
-    range of those samples.  A single sample gives its own value (as order 0); samples
-    on both sides of the centre interpolate instead of averaging, which removes the
-    first-order bias of a cell-sized kernel where f_r changes fast (the 1/cos factors
-    toward grazing theta_d, the flanks of a specular peak).
+    order 0: V = sum(w f) / sum(w), the Gaussian-weighted mean (Gortler et al.).
+    order 1: V = sum(w (f - b.(x - k))) / sum(w), b the slope of a Gaussian-weighted
+    (sigma_slope) linear least-squares fit over the offsets |o| <= radius_slope (a ball;
+    ridge `ridge` in cells^2 on the weighted covariance).  resid: also return the fit's
+    weighted residual variance per cell (order 1; the model choice of `resample`).  A linear function is then
+    reproduced exactly from samples on one side of the centre; a lone sample (b = 0)
+    gives its own value.  W is the kernel weight in both cases.
     """
     coords = np.asarray(coords, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)
@@ -75,65 +158,83 @@ def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5
     tex = np.zeros(n, dtype=np.int64) if tex is None else np.asarray(tex, dtype=np.int64)
     keep = np.all(np.isfinite(coords), axis=1) & np.any(weights > 0, axis=1)
     x, v, w, t = coords[keep], values[keep], weights[keep], tex[keep]
-    base = np.rint(x).astype(np.int64)
-    tg, dxs, gs, src = [], [], [], []
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    for off in _tap_offsets(ndim, radius):
-        k = base + off
-        dx = x - k
-        ok = np.ones(len(k), dtype=bool)
-        for a in range(ndim):
-            if periodic[a]:
-                k[:, a] %= shape[a]
-            else:
-                ok &= (k[:, a] >= 0) & (k[:, a] < shape[a])
-        idx = np.nonzero(ok)[0]
-        tg.append(t[idx] * n_cells + k[idx] @ strides)
-        dxs.append(dx[idx])
-        gs.append(np.exp(-np.sum(dx[idx] ** 2, axis=1) * inv2s2))
-        src.append(idx)
     W = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
     V = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
-    if not tg or sum(len(a) for a in tg) == 0:
-        return W.reshape(n_tex, n_cells, nch), V.reshape(n_tex, n_cells, nch)
-    tg = np.concatenate(tg)
-    dx = np.concatenate(dxs)
-    g = np.concatenate(gs)
-    src = np.concatenate(src)
-    uniq, inv = np.unique(tg, return_inverse=True)
+    out = (W.reshape(n_tex, n_cells, nch), V.reshape(n_tex, n_cells, nch))
+    if resid:
+        Rv = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
+        out = out + (Rv.reshape(n_tex, n_cells, nch),)
+    if len(x) == 0:
+        return out
+    if order >= 1:
+        offs = _tap_offsets(ndim, max(radius, int(radius_slope)))
+        narrow_off = np.all(np.abs(offs) <= radius, axis=1)
+        offs = offs[narrow_off | (np.sum(offs * offs, axis=1) <= radius_slope ** 2)]
+        narrow_off = np.all(np.abs(offs) <= radius, axis=1)
+    else:
+        offs = _tap_offsets(ndim, radius)
+        narrow_off = np.ones(len(offs), dtype=bool)
+    tg, dx, src, oid = _pairs(x, t, shape, periodic, offs, n_cells, strides)
+    if len(tg) == 0:
+        return out
+    d2 = np.sum(dx * dx, axis=1)
+    nm = narrow_off[oid]
+    uniq, inv_n = np.unique(tg[nm], return_inverse=True)
     U = len(uniq)
-    srt = np.argsort(inv, kind="stable")
-    starts = np.searchsorted(inv[srt], np.arange(U))
-    for c in range(nch):
-        wc = g * w[src, c]
-        fc = v[src, c]
-        s0 = np.bincount(inv, weights=wc, minlength=U)
-        f0 = np.bincount(inv, weights=wc * fc, minlength=U)
-        est = np.where(s0 > 0, f0 / np.where(s0 > 0, s0, 1), 0.0)
+    gn = np.exp(-d2[nm] / (2.0 * sigma * sigma))
+    dxn, srcn = dx[nm], src[nm]
+    if order >= 1:
+        # wide pairs whose target is a cell with kernel weight (only those need a slope)
+        pos = np.minimum(np.searchsorted(uniq, tg), U - 1)
+        hit = uniq[pos] == tg
+        inv_w, dxw, srcw = pos[hit], dx[hit], src[hit]
+        gw = np.exp(-d2[hit] / (2.0 * sigma_slope * sigma_slope))
+        del pos, hit
+    del tg, dx, src, oid, d2, nm
+    shared = bool(np.all(w == w[:, :1]))          # same weights in every channel
+    groups = [list(range(nch))] if shared else [[c] for c in range(nch)]
+    for chans in groups:
+        wc = w[:, chans[0]]
+        fv = v[:, chans]                          # (n, k)
+        wn = gn * wc[srcn]
+        s0 = np.bincount(inv_n, weights=wn, minlength=U)
+        nf = np.stack([np.bincount(inv_n, weights=wn * fv[srcn, j], minlength=U)
+                       for j in range(len(chans))], axis=1)
         if order >= 1:
-            A = np.zeros((U, ndim + 1, ndim + 1))
-            r = np.zeros((U, ndim + 1))
-            A[:, 0, 0] = s0
-            r[:, 0] = f0
+            ww = gw * wc[srcw]
+            S0 = np.bincount(inv_w, weights=ww, minlength=U)
+            S0 = np.where(S0 > 0, S0, 1.0)
+            mx = np.stack([np.bincount(inv_w, weights=ww * dxw[:, a], minlength=U)
+                           for a in range(ndim)], axis=1) / S0[:, None]
+            fw = fv[srcw]                         # (pairs, k)
+            mf = np.stack([np.bincount(inv_w, weights=ww * fw[:, j], minlength=U)
+                           for j in range(len(chans))], axis=1) / S0[:, None]
+            Cxx = np.empty((U, ndim, ndim))
+            Cxf = np.empty((U, ndim, len(chans)))
             for a in range(ndim):
-                s1 = np.bincount(inv, weights=wc * dx[:, a], minlength=U)
-                A[:, 0, a + 1] = A[:, a + 1, 0] = s1
-                r[:, a + 1] = np.bincount(inv, weights=wc * fc * dx[:, a], minlength=U)
                 for b in range(a, ndim):
-                    s2 = np.bincount(inv, weights=wc * dx[:, a] * dx[:, b], minlength=U)
-                    A[:, a + 1, b + 1] = A[:, b + 1, a + 1] = s2
-                A[:, a + 1, a + 1] += ridge * s0
-            pos = s0 > 1e-12
-            sol = np.linalg.solve(A[pos], r[pos][..., None])[..., 0, 0]
-            # clamp to the range of the contributing samples (no wild extrapolation)
-            fs = np.where(wc[srt] > 0, fc[srt], np.nan)
-            with np.errstate(all="ignore"):
-                lo = np.fmin.reduceat(fs, starts)
-                hi = np.fmax.reduceat(fs, starts)
-            est[pos] = np.clip(sol, lo[pos], hi[pos])
-        W[uniq, c] = s0
-        V[uniq, c] = est
-    return W.reshape(n_tex, n_cells, nch), V.reshape(n_tex, n_cells, nch)
+                    Cxx[:, a, b] = Cxx[:, b, a] = (
+                        np.bincount(inv_w, weights=ww * dxw[:, a] * dxw[:, b], minlength=U)
+                        / S0 - mx[:, a] * mx[:, b])
+                Cxx[:, a, a] += ridge
+                for j in range(len(chans)):
+                    Cxf[:, a, j] = (np.bincount(inv_w, weights=ww * dxw[:, a] * fw[:, j],
+                                                minlength=U) / S0 - mx[:, a] * mf[:, j])
+            slope = _spd_solve(Cxx, Cxf)         # (U, ndim, k)
+            if resid:                             # weighted residual variance of the fit
+                for j, c in enumerate(chans):
+                    cff = (np.bincount(inv_w, weights=ww * fw[:, j] ** 2, minlength=U) / S0
+                           - mf[:, j] ** 2)
+                    Rv[uniq, c] = np.maximum(cff - np.sum(slope[:, :, j] * Cxf[:, :, j], axis=1), 0)
+            del fw, Cxx, Cxf
+            n1 = np.stack([np.bincount(inv_n, weights=wn * dxn[:, a], minlength=U)
+                           for a in range(ndim)], axis=1)
+            nf = nf - np.einsum("ua,uak->uk", n1, slope)
+        est = np.where(s0[:, None] > 0, nf / np.where(s0 > 0, s0, 1)[:, None], 0.0)
+        for j, c in enumerate(chans):
+            W[uniq, c] = s0
+            V[uniq, c] = est[:, j]
+    return out
 
 
 def _sum_pairs(a, axis):
@@ -165,11 +266,13 @@ def _upsample(a, axis, n_fine):
     return np.take(a, lo, axis=axis) * (1 - t) + np.take(a, hi, axis=axis) * t
 
 
-def push_pull(W, V, shape, w_full=1.0):
+def push_pull(W, V, shape, w_full=1.0, w_own=None):
     """Push-pull reconstruction.  W, V: (T, n_cells, C) finest-level weight and value.
 
-    Returns (V, conf), each (T, n_cells, C) float32; see the module docstring for the
-    confidence definition.  Cells of a texel with no sample at all get V = 0.
+    Returns (V, conf), each (T, n_cells, C) float32; conf = min(1, W / w_full).  The
+    finest level keeps its own value with weight min(1, W / w_own) (w_own None: w_full,
+    as in Gortler et al.); coarser levels use their clamped weights.  Cells of a texel
+    with no sample at all get V = 0.
     """
     T, n_cells, nch = W.shape
     shape = tuple(int(s) for s in shape)
@@ -177,9 +280,16 @@ def push_pull(W, V, shape, w_full=1.0):
     w0 = np.asarray(W, dtype=np.float32).reshape((T,) + shape + (nch,)) / np.float32(w_full)
     v0 = np.where(w0 > 0, np.asarray(V, dtype=np.float32).reshape(w0.shape), 0).astype(np.float32)
     conf = np.minimum(w0, 1.0).astype(np.float32)
-    levels = [(np.minimum(w0, 1.0), v0)]
+    if w_own is not None and w_own != w_full:
+        w_fine = np.minimum(w0 * np.float32(w_full / w_own), 1.0).astype(np.float32)
+    else:
+        w_fine = conf.copy()
+    levels = [(w_fine, v0)]
+    first = True
     while any(s > 1 for s in levels[-1][0].shape[1:-1]):
         wc, v = levels[-1]
+        if first:                              # push the clamped weights min(w, 1)
+            wc, first = conf, False
         sw, swv = wc, wc * v
         for a in range(1, ndim + 1):
             sw = _sum_pairs(sw, a)
@@ -199,18 +309,34 @@ def push_pull(W, V, shape, w_full=1.0):
 
 
 def resample(grid, wi, wo, f_r, conf, tex=None, n_tex=1, sigma=0.5, radius=1, w_full=1.0,
-             order=1, ridge=0.01):
+             order=1, ridge=1e-3, sigma_slope=1.0, radius_slope=2.5, w_own=0.5):
     """Scattered (wi, wo, f_r, conf) samples -> grid values and confidence per texel.
 
     wi, wo (N, 3) in the local frame; f_r, conf (N, 3); tex (N,) texel ids.  Returns
-    (V, C) of shape (n_tex, grid.n_cells, 3) float32; cells below the horizon
-    (grid.horizon_ok() False) get C = 0 (Section 4.4.1).
+    (V, C) of shape (n_tex, grid.n_cells, 3) float32: steps 0-3 of the module docstring
+    (w_own in units of w_full); cells below the horizon (grid.horizon_ok() False) get
+    C = 0 (Section 4.4.1).
     """
+    wi = np.asarray(wi, dtype=np.float64)
+    wo = np.asarray(wo, dtype=np.float64)
     x = grid.coords(wi, wo)
-    above = (np.asarray(wi)[:, 2] > 0) & (np.asarray(wo)[:, 2] > 0)
+    above = (wi[:, 2] > 0) & (wo[:, 2] > 0)
     w = np.where(above[:, None], np.asarray(conf, dtype=np.float64), 0.0)
-    W, V0 = splat(x, f_r, w, grid.shape, grid.periodic, tex=tex, n_tex=n_tex,
-                  sigma=sigma, radius=radius, order=order, ridge=ridge)
-    V, C = push_pull(W, V0, grid.shape, w_full=w_full)
-    C *= grid.horizon_ok()[None, :, None]
+    w = np.concatenate([w, w], axis=1)
+    f_r = np.asarray(f_r, dtype=np.float64)
+    nch = f_r.shape[1]
+    # both models in one splat: g = f_r cos^2(theta_d) (channels :nch) and f_r itself
+    vals = np.concatenate([f_r * preweight(wi, wo)[:, None], f_r], axis=1)
+    out = splat(x, vals, w, grid.shape, grid.periodic, tex=tex, n_tex=n_tex, sigma=sigma,
+                radius=radius, order=order, ridge=ridge, sigma_slope=sigma_slope,
+                radius_slope=radius_slope, resid=order >= 1)
+    W, E = out[0][..., :nch], out[1]
+    np.maximum(E, 0, out=E)                       # f_r >= 0 (the slope may overshoot)
+    pc = centre_preweight(grid).astype(np.float32)[None, :, None]
+    F = E[..., :nch] / pc                         # f_r at the centres from the g model
+    if order >= 1:                                # keep f_r's own fit where it is more linear
+        R = out[2]
+        F = np.where(R[..., nch:] < R[..., :nch] / (pc * pc), E[..., nch:], F)
+    V, C = push_pull(W, F, grid.shape, w_full=w_full, w_own=w_own * w_full)
+    C *= horizon_ok(grid)[None, :, None]
     return V, C

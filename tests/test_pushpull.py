@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ist_addon.grid import AnisoGrid, IsoGrid
-from ist_addon.pushpull import push_pull, resample, splat
+from ist_addon.pushpull import centre_preweight, preweight, push_pull, resample, splat
 from ist_addon.synth import brdf
 from ist_addon.synth.plan import hemisphere_plan
 
@@ -20,6 +20,10 @@ MATERIALS = {
     "dielectric GGX a=0.45 F0=0.04 + Lambert": [
         {"type": "lambert", "albedo": [0.5, 0.3, 0.2]},
         {"type": "ggx", "alpha": 0.45, "F0": [0.04, 0.04, 0.04]}],
+    "dielectric GGX a=0.2 F0=0.04 + Lambert": [
+        {"type": "lambert", "albedo": [0.5, 0.3, 0.2]},
+        {"type": "ggx", "alpha": 0.2, "F0": [0.04, 0.04, 0.04]}],
+    "Lambert": [{"type": "lambert", "albedo": [0.5, 0.3, 0.2]}],
 }
 
 
@@ -29,11 +33,8 @@ def test_resampling_accuracy_against_analytic_brdf(name, capsys):
     like a gantry capture) of GGX + Lambert, push-pull onto the 100x30x15 grid; cells
     with confidence > 0.5 compared with the analytic value at the cell centres.
 
-    Gate: relative RMS (sqrt(sum err^2 / sum truth^2)) < 2% over those cells with
-    theta_d <= 60 deg.  Beyond that the Fresnel and 1/cos factors change by more than
-    ~5% across one 3-degree theta_d cell, which no estimator sampling a cell centre
-    from samples up to half a cell away can beat; the all-cells figure is printed and
-    reported too, and it must still be within 8%.
+    Gate: relative RMS (sqrt(sum err^2 / sum truth^2)) < 2% over *all* those cells,
+    and over those with theta_d <= 60 deg; > 3000 of the 45,000 cells confident.
     """
     mat = {"lobes": MATERIALS[name]}
     g = IsoGrid()
@@ -55,7 +56,29 @@ def test_resampling_accuracy_against_analytic_brdf(name, capsys):
               f"{100 * r_all:.2f}% (all), per-cell relative RMS {100 * per_cell:.2f}%")
     assert m.sum() > 3000
     assert r_lim < 0.02
-    assert r_all < 0.08
+    assert r_all < 0.02
+
+
+def test_preweighting_and_model_choice():
+    """f = c / cos^2(theta_d) (flat g) and f = c (flat f_r) are both reproduced in the
+    confident cells: each cell keeps the model whose slope fit has the smaller residual."""
+    g = IsoGrid()
+    wi, wo = hemisphere_plan(4000, np.random.default_rng(6))
+    cwi, cwo = g.centre_dirs()
+    # g-model only: constant 0.7%; with the choice 0.17%.  Flat g: exact.
+    for fun, tol in ((lambda a, b: np.ones(len(a)), 0.004),
+                     (lambda a, b: 0.5 / preweight(a, b), 1e-5)):
+        f = np.repeat(fun(wi, wo)[:, None], 3, axis=1)
+        V, C = resample(g, wi, wo, f, np.ones_like(f))
+        truth = np.repeat(fun(cwi, cwo)[:, None], 3, axis=1)
+        m = C[0, :, 0] > 0.5
+        assert m.sum() > 3000
+        assert _relrms(V[0][m], truth[m]) < tol
+    # the pre-weight is cos^2(theta_d) of the Rusinkiewicz angles
+    from ist_addon.rusink import to_rusink
+    assert np.allclose(preweight(wi, wo), np.cos(to_rusink(wi, wo)[2]) ** 2)
+    _, td, _ = g.centres()
+    assert np.allclose(centre_preweight(g), np.cos(td) ** 2)
 
 
 def test_constant_function_is_reproduced_everywhere_and_holes_are_filled():
@@ -146,7 +169,7 @@ def test_push_pull_pyramid_on_anisotropic_grid():
     lim = m & (td <= np.radians(60))
     assert m.sum() > 3000
     assert _relrms(V[0][lim], truth[lim]) < 0.02
-    assert _relrms(V[0][m], truth[m]) < 0.05
+    assert _relrms(V[0][m], truth[m]) < 0.02
 
 
 def test_push_pull_without_any_sample_is_zero():
