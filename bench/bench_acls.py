@@ -82,20 +82,21 @@ def main():
     def solve():
         return sacls(V, K, LAM, MU, seed=SEED, tol=TOL)
 
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     fit = solve()
-    ts_sacls = [time.perf_counter() - t]
+    ts_sacls, cs_sacls = [time.perf_counter() - t], [time.process_time() - c]
     from sklearn.decomposition import NMF
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     nmf = NMF(n_components=K, solver="cd", init="nndsvda")
     Wn = nmf.fit_transform(V)
-    t_nmf = time.perf_counter() - t
+    t_nmf, c_nmf = time.perf_counter() - t, time.process_time() - c
     rms_nmf = rms(V, Wn, nmf.components_.astype(np.float64))
     del Wn
     for _ in range(2):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         again = solve()
         ts_sacls.append(time.perf_counter() - t)
+        cs_sacls.append(time.process_time() - c)
         assert again.objective == fit.objective, "same input and seed must give the same result"
     t_sacls = statistics.median(ts_sacls)
     rms_sacls = rms(V, fit.W, fit.H)
@@ -122,7 +123,9 @@ def main():
         ("(c) SACLS full solve, median of 3", f"{t_sacls:9.2f} s",
          f"{fit.n_iter} full-data iter (sample {fit.params['sample_rows']} rows first), "
          f"converged={fit.converged}, RMS {rms_sacls:.6f}"),
-        ("    time SACLS / NMF", f"{r_solve:9.3f}", "goal <= 0.2"),
+        ("    time SACLS / NMF", f"{r_solve:9.3f}", "goal <= 0.2 (wall clock)"),
+        ("    CPU time SACLS / NMF (less load-sensitive)", f"{statistics.median(cs_sacls) / c_nmf:9.3f}",
+         f"CPU {statistics.median(cs_sacls):.2f} s vs {c_nmf:.2f} s"),
         ("    RMS  SACLS / NMF", f"{r_rms:9.4f}", "goal <= 1.05"),
         ("(d) peak of the solve's allocations", f"{peak / 2**20:9.1f} MiB",
          f"{r_peak:.3f}x V   goal <= 3"),
