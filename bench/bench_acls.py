@@ -121,7 +121,7 @@ def main():
         ("(c) sklearn NMF cd/nndsvda", f"{t_nmf:9.2f} s",
          f"{nmf.n_iter_} iter, RMS {rms_nmf:.6f}"),
         ("(c) SACLS full solve, median of 3", f"{t_sacls:9.2f} s",
-         f"{fit.n_iter} full-data iter (sample {fit.params['sample_rows']} rows first), "
+         f"{fit.n_iter} full-data iter after {fit.params['sample_iters']} on a {fit.params['sample_rows']}-row sample, "
          f"converged={fit.converged}, RMS {rms_sacls:.6f}"),
         ("    time SACLS / NMF", f"{r_solve:9.3f}", "goal <= 0.2 (wall clock)"),
         ("    CPU time SACLS / NMF (less load-sensitive)", f"{statistics.median(cs_sacls) / c_nmf:9.3f}",

@@ -5,8 +5,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from ist_addon.errors import ISTError
-from ist_addon.factor import (HConstraints, acls, brdf_constraints, energy_constraint, kmeans_reproject,
-                              nmf, sacls)
+from ist_addon.factor import HConstraints, acls, brdf_constraints, energy_constraint, sacls
 
 
 def sparse_problem(seed, n=600, m=60, k=4, noise=0.01):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ist_addon.errors import ISTError
-from ist_addon.factor import acls, fit_subsampled, project, sacls, w_update
+from ist_addon.factor import acls, fit_subsampled, project, w_update
 
 
 def low_rank(seed, n, m=40, k=3):

@@ -216,7 +216,7 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
             raise ISTError(f"init (W0, H0) must have shapes {(n, k)} and {(k, m)}; got {W0.shape}, {H0.shape}")
         W, H, trace, it, conv, rej = alternate(V, C, np.maximum(W0, 0.0), cons.project(H0), *args, max_iter,
                                                stats["cv2"], chunk_rows, **ex)
-        sub = None
+        sub = sample_iters = None
     else:
         # Coarse to fine (Section 4.4.2): k-means, restart screening and a first solve on a row sample.
         sub = None if n <= sample_rows else np.sort(rng.choice(n, sample_rows, replace=False))
@@ -237,6 +237,7 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
         runs = [alternate(Vs, Cs, np.full((ns, k), 1.0 / k), H0, *args, max_iter, st_s["cv2"], chunk_rows, **ex)
                 for H0 in H0s]
         W, H, trace, it, conv, rej = min(runs, key=lambda r: r[2][-1])
+        sample_iters = it if sub is not None else None
         if sub is not None:
             W, H, trace, it, conv, rej2 = alternate(V, C, np.full((n, k), 1.0 / k), H, *args, max_iter,
                                                     stats["cv2"], chunk_rows, **ex)
@@ -248,7 +249,8 @@ def sacls(V, k, lam=0.0, mu=0.0, C=None, constraints=None, init="kmeans", seed=0
     params = dict(k=k, lam=lam, mu=mu, lam_abs=lam_a, mu_abs=mu_a, var_V=stats["var_V"], tol=tol,
                   max_iter=max_iter, init=init if isinstance(init, str) else "given", n_restarts=n_restarts,
                   restart_iters=restart_iters, kmeans_k=kmeans_k, h_step_rejected=rej,
-                  sample_rows=None if sub is None else len(sub), extrapolate=extrapolate,
+                  sample_rows=None if sub is None else len(sub), sample_iters=sample_iters,
+                  extrapolate=extrapolate,
                   constraints=cons, weighted=C is not None)
     return Factorization(W.astype(np.float32), H, [float(t) for t in trace], it, conv, method, params, rms)
 

@@ -11,7 +11,9 @@ class Factorization:
 
     W: (n, k) float32 blending weights; H: (k, m) float64 basis.
     objective: the objective after every half-step (ACLS family: the initial value, then
-    one value after each W-step and each H-step), never increasing for the ACLS family.
+    one value after each W-step and each H-step, and after each SACLS rescaling step),
+    never increasing for the ACLS family. n_iter: iterations behind that trace (for a
+    coarse-to-fine SACLS run, the full-data ones; params['sample_iters'] has the rest).
     rms: root mean square of the (confidence-weighted) residual over the data entries.
     params: the settings used, including lam/mu in absolute units and var_V.
     """
