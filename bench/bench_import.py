@@ -3,7 +3,9 @@
 Generates once (cached under build/bench_cache/, ignored by git) a synthetic
 512 x 512, 400-image half-float EXR capture (ist_addon.synth preset 'bench'), then:
 
-(a) decodes the 400 images once with OpenImageIO (pixels read to float32);
+(a) decodes the 400 images once with OpenImageIO to float32 pixels, the way
+    imageio.read_pixels does (half read at its type, widened by numpy: cheaper than
+    OIIO's float conversion, which is timed and printed too);
 (b) imports it in a fresh child process: load_capture + the reflectance matrix in the
     default mode (observations mode, since every light and camera is distant over a
     flat sample) with the Section 4.4.2 subsampling: ~50 observation columns (x RGB)
@@ -11,8 +13,8 @@ Generates once (cached under build/bench_cache/, ignored by git) a synthetic
 (c) the same import on the first 200 images (a second manifest in the same folder)
     for peak memory.
 
-(a) and (b) are repeated REPEATS times, interleaved, and the best time of each is
-used (the machine may be shared; best-of-n is the usual guard against load noise).
+(a) and (b) are repeated REPEATS times, interleaved, and the median of each is used
+(the machine may be shared); the per-run ratios are printed too.
 Peak RSS is the child's VmHWM (from /proc/self/status, falling back to ru_maxrss).
 Goals: import/decode <= 2 and peak RSS not growing with the image count.  The last
 line is `bench-import: import/decode=<ratio> rss200=<MiB> rss400=<MiB>`.
@@ -97,7 +99,10 @@ def ensure_capture():
     return CAPTURE / "capture.json", m200, [CAPTURE / i["file"] for i in doc["images"]]
 
 
-def decode_all(files):
+def decode_all(files, native=True):
+    """Plain decode of every image to float32 pixels.  native: read at the file's type
+    (half) and widen with numpy, the cheapest way and the one imageio.read_pixels uses;
+    else OIIO's own float conversion."""
     import numpy as np
     import OpenImageIO as oiio
     t = time.perf_counter()
@@ -108,9 +113,10 @@ def decode_all(files):
         if inp is None:
             sys.exit(f"bench-import: cannot open {f}: {oiio.geterror()}")
         spec = inp.spec()
-        px = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        fmt = "half" if native and str(spec.format) == "half" else "float"
+        px = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, fmt)).astype(np.float32, copy=False)
         inp.close()
-        total += float(np.asarray(px)[0, 0, 0])          # touch the pixels
+        total += float(px[0, 0, 0])                      # touch the pixels
     return time.perf_counter() - t, time.process_time() - c
 
 
@@ -123,22 +129,27 @@ def run_child(manifest):
 
 
 def main():
+    import numpy as np
     m400, m200, files = ensure_capture()
     decode_all(files[:20])                                   # warm the OIIO plugin
-    decs, dcpu, runs = [], [], []
+    decs, dcpu, fdecs, runs = [], [], [], []
     for i in range(REPEATS):
         d, dc = decode_all(files)
         decs.append(d)
         dcpu.append(dc)
         runs.append(run_child(m400))
-        print(f"  run {i + 1}/{REPEATS}: decode {d:.2f} s (cpu {dc:.2f} s), import "
-              f"{runs[-1]['import_s']:.2f} s (cpu {runs[-1]['import_cpu_s']:.2f} s)", flush=True)
-    dec = min(decs)
-    r400 = min(runs, key=lambda r: r["import_s"])
+        fdecs.append(decode_all(files, native=False)[0])
+        print(f"  run {i + 1}/{REPEATS}: decode {d:.2f} s (cpu {dc:.2f} s; OIIO float "
+              f"conversion {fdecs[-1]:.2f} s), import {runs[-1]['import_s']:.2f} s "
+              f"(cpu {runs[-1]['import_cpu_s']:.2f} s), ratio {runs[-1]['import_s'] / d:.2f}",
+              flush=True)
+    dec = float(np.median(decs))
+    r400 = sorted(runs, key=lambda r: r["import_s"])[len(runs) // 2]       # the median run
     rss400 = max(r["peak_rss_mib"] for r in runs)
-    print(f"(a) decode {len(files)} images with OpenImageIO: best {dec:.2f} s "
-          f"({1000 * dec / len(files):.1f} ms/image)")
-    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): best "
+    print(f"(a) decode {len(files)} images with OpenImageIO at their type, widened to float32: "
+          f"median {dec:.2f} s ({1000 * dec / len(files):.1f} ms/image); with OIIO's float "
+          f"conversion: median {float(np.median(fdecs)):.2f} s")
+    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): median "
           f"{r400['import_s']:.2f} s (load {r400['load_s']:.2f} s, matrix {r400['matrix_s']:.2f} s, "
           f"{1000 * r400['import_s'] / r400['n_images']:.1f} ms/image); V_sub {r400['sub_shape']}, "
           f"full rows {r400['full_shape']}, mean C {r400['sub_conf_mean']:.3f}; "
@@ -150,9 +161,11 @@ def main():
                        + r400['full_shape'][0] * r400['full_shape'][1]) / 2**20
     print(f"    output V + C: {out_mib:.0f} MiB; one 512x512 RGB float32 image: "
           f"{SIZE * SIZE * 3 * 4 / 2**20:.0f} MiB")
-    cpu_ratio = min(r["import_cpu_s"] for r in runs) / min(dcpu)
-    print(f"    CPU-time ratio (user+sys, best of {REPEATS}): {cpu_ratio:.2f}; load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+    cpu_ratio = float(np.median([r["import_cpu_s"] for r in runs]) / np.median(dcpu))
+    ratios = [r["import_s"] / d for r, d in zip(runs, decs)]
+    print(f"    per-run ratios {', '.join(f'{x:.2f}' for x in ratios)}; CPU-time ratio (user+sys, "
+          f"medians of {REPEATS}): {cpu_ratio:.2f}; load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
     ratio = r400["import_s"] / dec
     print(f"bench-import: import/decode={ratio:.2f} rss200={r200['peak_rss_mib']:.0f} "
           f"rss400={rss400:.0f}")

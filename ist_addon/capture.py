@@ -445,18 +445,18 @@ def _lp_image(root, rel):
 def read_image(capture, entry):
     """(rgb, valid) of one entry: rgb float32 (H,W,3) linear radiance after colour decoding
     and division by exposure (not by light intensity); valid bool (H,W,3), False where an
-    integer channel is saturated."""
+    integer channel is saturated (read-only; shared between float images)."""
     try:
         img = read_pixels(entry.file, expect_size=(capture.width, capture.height))
-        if not img.header.is_integer:
-            check_linear(entry.file, img.rgb)
+        if not img.header.is_integer and not img.linear_ok:
+            check_linear(entry.file, img.rgb)            # raises, with the counts
     except ImageReadError as exc:
         raise CaptureError(entry.file, exc.problem, entry.label) from None
-    rgb = img.rgb
+    rgb = img.rgb                                        # a fresh array: ours to modify
     if capture.color_space == "srgb":
         rgb = srgb_to_linear(rgb)
     if entry.exposure != 1.0:
-        rgb = rgb / np.float32(entry.exposure)
+        np.divide(rgb, np.float32(entry.exposure), out=rgb)
     return rgb.astype(np.float32, copy=False), img.valid
 
 

@@ -59,8 +59,10 @@ class ImageHeader:
 class ImageData:
     rgb: np.ndarray       # (H, W, 3) float32: integer codes / max_code, or raw floats
     valid: np.ndarray     # (H, W, 3) bool: False where an integer channel is saturated
+                          # (read-only, shared, all True for float images)
     header: ImageHeader
     raw_max: float        # largest raw code (integer) or value (float) in the colour channels
+    linear_ok: bool = True  # float images: every colour value finite and >= 0
 
 
 @contextlib.contextmanager
@@ -150,8 +152,31 @@ def _color_channels(h):
     return [color[0]] * 3 if len(color) < 3 else color[:3]
 
 
+def _all_true(shape):
+    """A shared read-only all-True mask (float images have no saturated channel)."""
+    shape = tuple(shape)
+    m = _ALL_TRUE.get(shape)
+    if m is None:
+        m = np.ones(shape, dtype=bool)
+        m.setflags(write=False)
+        if len(_ALL_TRUE) > 8:
+            _ALL_TRUE.clear()
+        _ALL_TRUE[shape] = m
+    return m
+
+
+_ALL_TRUE = {}
+
+
 def read_pixels(path, expect_size=None):
-    """Read one image as ImageData. expect_size=(width, height) is checked before reading."""
+    """Read one image as ImageData. expect_size=(width, height) is checked before reading.
+
+    Only the colour channels are decoded (one contiguous channel range when possible),
+    half images at their native type and widened exactly to float32 by numpy, which is
+    cheaper than OIIO's float conversion.  For float images `valid` is a shared
+    read-only all-True array and `linear_ok` says whether every value is finite and >= 0
+    (from one min and one max; check_linear gives the counts when it is False).
+    """
     oiio = _oiio()
     with _quiet_stderr():
         inp = _open(path)
@@ -165,14 +190,23 @@ def read_pixels(path, expect_size=None):
             if chans is None:
                 raise ImageReadError(path, "image has no colour channel (alpha only)")
             # Integer images are read at their native type so saturation stays exact.
-            fmt = h.format if h.is_integer else "float"
-            pix = inp.read_image(0, 0, 0, h.nchannels, fmt)
+            fmt = h.format if h.is_integer else ("half" if h.format == "half" else "float")
+            if chans == list(range(chans[0], chans[0] + 3)):
+                c0, c1, sel = chans[0], chans[0] + 3, None          # RGB: a channel range
+            elif chans[0] == chans[1] == chans[2]:
+                c0, c1, sel = chans[0], chans[0] + 1, [0, 0, 0]      # gray
+            else:
+                c0, c1, sel = 0, h.nchannels, chans
+            pix = inp.read_image(0, 0, c0, c1, fmt)
             if pix is None or inp.has_error:
                 raise ImageReadError(
                     path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror(), path)})")
         finally:
             inp.close()
-    pix = np.asarray(pix).reshape(h.height, h.width, h.nchannels)[..., chans]
+    pix = np.asarray(pix).reshape(h.height, h.width, c1 - c0)
+    if sel is not None:
+        pix = np.ascontiguousarray(pix[..., sel])
+    linear_ok = True
     if h.is_integer:
         maxc = h.max_code
         valid = pix < maxc
@@ -182,10 +216,20 @@ def read_pixels(path, expect_size=None):
         if pix.dtype.kind == "i":
             valid &= pix >= 0
     else:
-        rgb = np.ascontiguousarray(pix, dtype=np.float32)
-        valid = np.ones(rgb.shape, dtype=bool)
-        raw_max = float(np.max(rgb, initial=0.0, where=np.isfinite(rgb)))
-    return ImageData(rgb=rgb, valid=valid, header=h, raw_max=raw_max)
+        rgb = pix.astype(np.float32, copy=False)
+        if not (rgb.flags.c_contiguous and rgb.flags.writeable):
+            rgb = np.array(rgb, dtype=np.float32)
+        valid = _all_true(rgb.shape)
+        raw_max = 0.0
+        if rgb.size:
+            lo, hi = float(rgb.min()), float(rgb.max())     # NaN propagates into both
+            if np.isfinite(lo) and np.isfinite(hi):
+                raw_max = max(hi, 0.0)
+                linear_ok = lo >= 0
+            else:
+                raw_max = float(np.max(rgb, initial=0.0, where=np.isfinite(rgb)))
+                linear_ok = False
+    return ImageData(rgb=rgb, valid=valid, header=h, raw_max=raw_max, linear_ok=linear_ok)
 
 
 def check_linear(path, rgb):

@@ -260,8 +260,8 @@ class _blocks:
         out = np.empty((self.n, self.m), dtype)
         for i, (b0, b1) in enumerate(self.ranges):
             a = self.arrays[i]
-            for s in range(0, b1 - b0, 1024):          # cache-sized transposition tiles
-                e = min(b1 - b0, s + 1024)
+            for s in range(0, b1 - b0, 256):           # cache-sized transposition tiles
+                e = min(b1 - b0, s + 256)
                 out[b0 + s:b0 + e] = a[:, s:e].T
             self.arrays[i] = a = None
         return out

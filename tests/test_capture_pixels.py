@@ -193,3 +193,69 @@ def test_write_exr_and_png_roundtrip_atomic(tmp_path):
     with pytest.raises(ValueError):
         imageio.write_exr(tmp_path / "bad.exr", np.zeros((2, 2, 2)))
     assert not (tmp_path / "bad.exr").exists()
+
+
+def _write_half_exr(path, a):
+    import OpenEXR
+    path.parent.mkdir(parents=True, exist_ok=True)
+    hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(hdr, {"RGB": np.ascontiguousarray(a, dtype=np.float16)}) as f:
+        f.write(str(path))
+
+
+def test_half_exr_read_natively_matches_oiio_float_decode(tmp_path):
+    """Half images are decoded at their type and widened by numpy: bit-identical to
+    OpenImageIO's own float conversion, incl. subnormals, 0 and the largest half."""
+    a = ramp(scale=5.0).astype(np.float16)
+    a[0, 0] = [0.0, 6.0e-8, 65504.0]                     # zero, subnormal, max half
+    es = default_entries(n=1, ext="exr")
+    d = tmp_path / "cap"
+    write_capture(d, entries=es, images={})
+    _write_half_exr(d / es[0]["file"], a)
+    cap = load_capture(d)
+    rgb, valid = read_image(cap, cap.entries[0])
+    inp = oiio.ImageInput.open(str(cap.entries[0].file))
+    assert str(inp.spec().format) == "half"
+    ref = np.asarray(inp.read_image(0, 0, 0, 3, "float")).reshape(H, W, 3)
+    inp.close()
+    assert rgb.dtype == np.float32 and rgb.flags.c_contiguous and rgb.flags.writeable
+    assert np.array_equal(rgb.view(np.uint32), ref.view(np.uint32))
+    data = imageio.read_pixels(cap.entries[0].file)
+    assert data.raw_max == 65504.0 and data.linear_ok
+    # float images: a shared read-only all-True mask (no saturation in float formats)
+    assert valid.all() and not valid.flags.writeable
+    with pytest.raises(ValueError):
+        valid[0, 0, 0] = False
+
+
+@pytest.mark.parametrize("bad, text", [
+    ({(1, 1, 0): np.inf, (2, 2, 2): -np.inf}, "2 infinite"),
+    ({(0, 0, 0): np.nan, (3, 1, 1): -2.0, (4, 4, 0): np.inf}, "1 NaN, 1 infinite, 1 negative"),
+    ({(0, 1, 2): -0.0}, None),                            # -0 is not negative
+])
+def test_float_image_checks_one_pass(tmp_path, bad, text):
+    """min/max decide; on failure the counts come from check_linear (half and float)."""
+    from ist_addon.errors import ISTError
+    for kind in ("float", "half"):
+        img = ramp()
+        for idx, v in bad.items():
+            img[idx] = v
+        es = default_entries(n=1, ext="exr")
+        d = tmp_path / kind
+        write_capture(d, entries=es, images={})
+        if kind == "half":
+            _write_half_exr(d / es[0]["file"], img)
+        else:
+            write_exr_raw(d / es[0]["file"], img)
+        cap = load_capture(d)
+        data = imageio.read_pixels(cap.entries[0].file)
+        finite = np.isfinite(img)
+        assert data.raw_max == pytest.approx(float(np.max(img[finite])), rel=1e-3)
+        if text is None:
+            assert data.linear_ok
+            rgb, _ = read_image(cap, cap.entries[0])
+            assert np.array_equal(np.signbit(rgb), np.signbit(img.astype(np.float32)))
+        else:
+            assert not data.linear_ok
+            with pytest.raises(ISTError, match=text):
+                read_image(cap, cap.entries[0])
