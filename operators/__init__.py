@@ -1,16 +1,29 @@
-"""Blender operators and panels. Thin: gather settings, run the core, build nodes."""
+"""Blender operators and panels. Thin: gather settings, run the core, build nodes.
+
+    job.py         Job: the core in a subprocess, JSON progress (no bpy; tested alone)
+    props.py       Scene.ist_settings (decompose options), WindowManager.ist_job (progress)
+    import_ops.py  import_scene.ist_capture, import_scene.ist, ist.cancel_job
+    panel.py       the "IST" sidebar tab (3D viewport, shader editor)
+    handlers.py    FileHandler for capture.json, File > Import entries, load_pre
+"""
 
 import bpy
 
+from . import handlers, import_ops, panel, props
+
 # Registered in this order, unregistered in reverse.
-classes = ()
+classes = props.classes + import_ops.classes + panel.classes + handlers.classes
 
 
 def register():
     for cls in classes:
         bpy.utils.register_class(cls)
+    props.register_props()
+    handlers.register_handlers()
 
 
 def unregister():
+    handlers.unregister_handlers()
+    props.unregister_props()
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)

@@ -1,0 +1,207 @@
+"""Background decomposition job: the core in a subprocess, progress as JSON lines.
+
+Plain Python (no bpy), so it runs the same under a modal operator, a synchronous
+background-mode operator and tests without Blender:
+
+    job = Job(decompose_argv(sys.executable, capture, out, terms=2), cwd=ext_dir, env=env)
+    job.start()
+    while job.running:
+        for rec in job.poll(): ...      # {"stage", "fraction", "message", "objective"}
+    job.returncode, job.stderr_tail, job.error_message()
+
+Reader threads drain stdout and stderr so the child never blocks on a full pipe;
+poll() only takes what they queued.
+"""
+
+import collections
+import json
+import os
+import queue
+import signal
+import subprocess
+import threading
+import time
+
+__all__ = ["Job", "decompose_argv", "child_env", "describe_exit"]
+
+TAIL_LINES = 12
+
+
+def decompose_argv(python, capture, out, terms=0, levels="1d", color_on="brdf", curves="rgb",
+                   lam=100.0, mu=10.0, seed=0):
+    """The core's command line; terms 0 means 'auto'."""
+    return [python, "-m", "ist_addon", "decompose", os.fspath(capture), "-o", os.fspath(out),
+            "--terms", str(terms) if terms > 0 else "auto", "--levels", levels,
+            "--color-on", color_on, "--curves", curves, "--lam", repr(float(lam)),
+            "--mu", repr(float(mu)), "--seed", str(int(seed)), "--progress", "json"]
+
+
+def child_env(paths, base=None):
+    """A copy of `base` (os.environ) with `paths` first on PYTHONPATH."""
+    env = dict(os.environ if base is None else base)
+    old = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    seen, keep = set(), []
+    for p in [os.fspath(p) for p in paths] + old:
+        if p and p not in seen:
+            seen.add(p)
+            keep.append(p)
+    env["PYTHONPATH"] = os.pathsep.join(keep)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def describe_exit(returncode):
+    if returncode is None:
+        return "still running"
+    if returncode < 0:
+        try:
+            name = signal.Signals(-returncode).name
+        except ValueError:
+            name = f"signal {-returncode}"
+        return f"killed by {name}"
+    return f"exit status {returncode}"
+
+
+class Job:
+    """One child process. start(), poll(), cancel(timeout), wait(), returncode, stderr_tail."""
+
+    def __init__(self, argv, cwd=None, env=None, tail_lines=TAIL_LINES):
+        self.argv, self.cwd, self.env = list(argv), cwd, env
+        self.proc = None
+        self.cancelled = False
+        self.last = None                      # last progress record
+        self.stdout_lines = []
+        self._tail = collections.deque(maxlen=tail_lines)
+        self._q = queue.Queue()
+        self._threads = []
+        self.started_at = self.ended_at = None
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self):
+        if self.proc is not None:
+            raise RuntimeError("job already started")
+        self.proc = subprocess.Popen(
+            self.argv, cwd=self.cwd, env=self.env, stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
+            encoding="utf-8", errors="replace",
+            start_new_session=True)           # Ctrl+C in Blender's terminal is not ours
+        self.started_at = time.monotonic()
+        for stream, fn in ((self.proc.stderr, self._read_stderr), (self.proc.stdout, self._read_stdout)):
+            t = threading.Thread(target=fn, args=(stream,), daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    @property
+    def pid(self):
+        return self.proc.pid if self.proc else None
+
+    @property
+    def running(self):
+        return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def returncode(self):
+        if self.proc is None:
+            return None
+        rc = self.proc.poll()
+        if rc is not None and self.ended_at is None:
+            self.ended_at = time.monotonic()
+        return rc
+
+    @property
+    def ok(self):
+        return self.returncode == 0 and not self.cancelled
+
+    def cancel(self, timeout=1.0):
+        """SIGTERM (the core cancels cleanly), SIGKILL after half the timeout. Returns rc."""
+        if self.proc is None:
+            return None
+        self.cancelled = True
+        if self.proc.poll() is None:
+            grace = max(0.05, timeout * 0.5)
+            try:
+                self.proc.send_signal(signal.SIGTERM)
+                self.proc.wait(grace)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(max(0.05, timeout - grace))
+            except ProcessLookupError:
+                pass
+        self._join(0.5)
+        return self.returncode
+
+    def wait(self, timeout=None, on_progress=None, interval=0.1):
+        """Block until the child ends; on_progress(record) for every record. Returns rc."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.proc.poll() is None:
+            for rec in self.poll():
+                if on_progress:
+                    on_progress(rec)
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(self.argv, timeout)
+            try:
+                self.proc.wait(interval)
+            except subprocess.TimeoutExpired:
+                pass
+        self._join(2.0)
+        for rec in self.poll():
+            if on_progress:
+                on_progress(rec)
+        return self.returncode
+
+    def _join(self, timeout):
+        for t in self._threads:
+            t.join(timeout)
+
+    # ------------------------------------------------------------ output
+
+    def _read_stderr(self, stream):
+        for line in stream:
+            line = line.rstrip("\n")
+            rec = None
+            if line.startswith("{"):
+                try:
+                    rec = json.loads(line)
+                except ValueError:
+                    rec = None
+            if isinstance(rec, dict) and "stage" in rec:
+                self._q.put(rec)
+            elif line.strip():
+                self._tail.append(line)
+        stream.close()
+
+    def _read_stdout(self, stream):
+        for line in stream:
+            self.stdout_lines.append(line.rstrip("\n"))
+        stream.close()
+
+    def poll(self):
+        """Progress records that arrived since the last call (never blocks)."""
+        out = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                break
+        if out:
+            self.last = out[-1]
+        self.returncode                      # noqa: B018 (records ended_at)
+        return out
+
+    @property
+    def stderr_tail(self):
+        """The last non-progress lines of stderr, newline-joined."""
+        return "\n".join(self._tail)
+
+    def error_message(self):
+        """One line for the user: the core's `error:` line, or how the process ended."""
+        for line in reversed(self._tail):
+            if line.startswith("error:"):
+                return line[len("error:"):].strip()
+        if self.cancelled:
+            return "cancelled"
+        tail = " | ".join(list(self._tail)[-4:])
+        what = f"decomposition process failed ({describe_exit(self.returncode)})"
+        return f"{what}: {tail}" if tail else what
