@@ -8,10 +8,10 @@ EXT_CLI  = $(BPYDIR)/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 DATA    ?= ../shared/data
 OUT     ?= demo_out
 # Wheels bundled into the extension zip (see blender_manifest.toml).
-WHEEL_PKGS := scipy==1.16.3 OpenEXR==3.4.4 pyserial==3.5
+WHEEL_PKGS := scipy==1.16.3 OpenEXR==3.4.4 pyserial==3.5 threadpoolctl==3.8.0
 WHEEL_PLATFORMS := "manylinux_2_28_x86_64 manylinux_2_17_x86_64 manylinux2014_x86_64" "win_amd64" "macosx_14_0_arm64 macosx_11_0_arm64"
 
-.PHONY: venv test demo package validate bench-import bench-acls check-real clean
+.PHONY: venv test demo package validate bench-import bench-acls bench-decompose check-real clean
 
 venv: $(STAMP)
 
@@ -47,6 +47,9 @@ bench-import: $(STAMP)
 
 bench-acls: $(STAMP)
 	$(PY) bench/bench_acls.py
+
+bench-decompose: $(STAMP)
+	$(PY) bench/bench_decompose.py
 
 check-real: $(STAMP)
 	$(PY) tools/check_real.py --data $(DATA)

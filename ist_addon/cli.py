@@ -16,6 +16,7 @@ COMMANDS = {
     "synth": (".synth.cli", "write a synthetic capture with ground truth"),
     "decompose": (".decompose_cmd", "decompose a capture into a shade tree (.ist)"),
     "relight": (".relight_cmd", "render a shade tree for every entry of a capture"),
+    "report": (".report", "write an HTML report with figures of a shade tree"),
     "plan": (".acquire.plan_cmd", "generate a capture plan of light and view directions"),
     "capture": (".acquire.capture_cmd", "run a capture plan on a GRBL gantry over a serial port"),
 }

@@ -27,9 +27,12 @@ from .factor.steps import HStats
 from .grid import IsoGrid
 from .pushpull import resample
 from .relight import CosineRMS
+from .threads import single_thread
 from .tree import Basis, Leaf, ShadeTree, Term
 
 LEVELS = ("tabular", "2d", "1d")
+TERMS_ROWS = 8192       # rows used to score each K when terms='auto'
+BRDF_FIT = dict(tol=1e-5, max_iter=150, n_restarts=2)   # BRDF level (Section 4.3.2)
 
 
 @dataclass
@@ -97,6 +100,9 @@ def choose_terms(V, C, opts, progress):
     """terms='auto': K with the lowest held-out RMS on 10% of the entries (seeded),
     preferring the smaller K when within 2% (Section 8 leaves this open)."""
     rng = np.random.default_rng(opts.seed + 1)
+    if V.shape[0] > TERMS_ROWS:          # choosing K needs far fewer rows than fitting W
+        rows = np.sort(rng.choice(V.shape[0], TERMS_ROWS, replace=False))
+        V, C = V[rows], C[rows]
     held = (rng.random(C.shape) < 0.1) & (C > 0)
     Ct = np.where(held, 0.0, C).astype(np.float32)
     scores = {}
@@ -165,13 +171,26 @@ def _axes(grid):
     return (th.reshape(s)[:, 0, 0], td.reshape(s)[0, :, 0], pd.reshape(s)[0, 0, :])
 
 
+def radiance_weight(grid):
+    """(n_cells,) confidence factor cos(theta_i)^1.5 at the cell centres, 0 below the horizon.
+
+    With it, the confidence-weighted least squares in f_r (Section 4.4.1) is the paper's
+    cosine-weighted RMS in radiance (Section 7): (f - f')^2 (E cos_i)^2 cos_i. Without
+    it, grazing cells, where f_r = pixel / (E cos_i) amplifies noise, dominate the fit.
+    """
+    wi, _ = grid.centre_dirs()
+    return np.where(grid.horizon_ok(), np.clip(wi[:, 2], 0.0, None) ** 1.5, 0.0)
+
+
 def brdf_terms(rho, conf, grid, opts):
     """One basis: (2D terms, 1D terms) from its table (Section 4.3.2)."""
     n_h, n_d, n_p = grid.shape
     th, td, pd = _axes(grid)
     Rho = rho.reshape(n_h, n_d * n_p * 3)
-    Cw = np.maximum(conf, 0.0).reshape(n_h, -1) * grid.horizon_ok().reshape(n_h, -1).repeat(3, axis=1)
-    bf = factor_brdf(Rho, Cw, n_terms=2, constant_term=0, monotone_terms=(1,), seed=opts.seed)
+    Cw = (np.maximum(conf, 0.0) * radiance_weight(grid)[:, None]).reshape(n_h, -1)
+    with single_thread():   # many small solves: BLAS threads only add overhead
+        bf = factor_brdf(Rho, Cw, n_terms=2, constant_term=0, monotone_terms=(1,), seed=opts.seed,
+                         **BRDF_FIT)
     terms2, terms1 = [], []
     C4 = Cw.reshape(n_h, n_d, n_p, 3)
     for l, kind in ((0, "diffuse"), (1, "specular")):

@@ -57,7 +57,8 @@ class Reporter:
         total = self.overall(stage, fraction)
         if self.mode == "json":
             rec = {"stage": stage, "fraction": round(total, 4), "stage_fraction": round(fraction, 4),
-                   "message": message, "objective": objective}
+                   "message": message, "objective": objective,
+                   "elapsed": round(time.monotonic() - self.t0, 3)}
             self.stream.write(json.dumps(rec) + "\n")
             self.stream.flush()
         elif self.mode == "bar":
