@@ -2,7 +2,7 @@
 
 `python -m ist_addon synth --preset demo --out DIR [--size 128 --images 200 --seed 0
 --format exr|exr-half|png8|png16 --normals --anisotropic --point-lights --noise 0.01
---misregistration 0.3 --masks soft|hard|halftone|diffusion --force]`
+--misregistration 0.3 --masks soft|hard|halftone|diffusion|card --force]`
 """
 
 import sys
@@ -30,7 +30,7 @@ def add_arguments(p):
     p.add_argument("--noise", type=float, help="relative Gaussian noise (e.g. 0.01)")
     p.add_argument("--misregistration", type=float, metavar="PX",
                    help="maximum random sub-pixel shift per image, pixels")
-    p.add_argument("--masks", choices=("soft", "hard", "halftone", "diffusion"),
+    p.add_argument("--masks", choices=("soft", "hard", "halftone", "diffusion", "card"),
                    help="material mask style")
     p.add_argument("--sample-mask", choices=("none", "disk"), help="write a mask.png")
     p.add_argument("--force", action="store_true",

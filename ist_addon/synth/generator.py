@@ -53,7 +53,7 @@ PRESETS = {
                  mask_style="soft", noise=0.0, misregistration=0.0, fmt="exr"),
     "demo": dict(size=(128, 128), n_images=200,
                  materials=["red_paper", "gold_foil", "green_ink", "white_card"],
-                 mask_style="halftone", noise=0.01, misregistration=0.0, fmt="exr"),
+                 mask_style="card", noise=0.01, misregistration=0.0, fmt="exr"),
     "bench": dict(size=(512, 512), n_images=400,
                   materials=["red_paper", "gold_foil", "white_card"],
                   mask_style="soft", noise=0.01, misregistration=0.0, fmt="exr-half"),
@@ -186,7 +186,7 @@ def make_capture(out_dir, preset="demo", size=None, n_images=None, seed=0, fmt=N
     anisotropic: include the anisotropic Ward material and a swirling tangent field;
     point_lights: point lights and a perspective (position) camera instead of distant
     ones; noise: relative Gaussian noise; misregistration: max sub-pixel shift (px);
-    mask_style: 'soft' | 'hard' | 'halftone' | 'diffusion'; materials: names from
+    mask_style: 'soft' | 'hard' | 'halftone' | 'diffusion' | 'card'; materials: names from
     brdf.LIBRARY or material dicts; sample_mask: 'none' | 'disk' (writes mask.png);
     progress: callback(done, total).  None means the preset's value.
     """

@@ -9,6 +9,7 @@
   error diffusion of the K weights ('diffusion').  A factorization at texel resolution
   then sees hard masks, while a blurred view sees the soft weights, as with the
   halftoned inks of the paper's Season's Greetings card.
+* `card`: soft blends of every material but one, and that one (the foil) halftoned.
 * `emboss_normals`: normals of a height field (an embossed pattern) by central
   differences, in the sample frame (+x columns, +y up the rows, +z out).
 * `swirl_tangents`: a rotating tangent field (circles around the centre, as on spun
@@ -78,18 +79,30 @@ def halftone(weights, method="bayer"):
     return (choice[None] == np.arange(K)[:, None, None]).astype(np.float32)
 
 
-def make_masks(shape, n_materials, rng, style="soft"):
-    """'soft' | 'hard' (argmax) | 'halftone' (Bayer) | 'diffusion' -> (K, H, W) float32."""
+def make_masks(shape, n_materials, rng, style="soft", foil=1):
+    """'soft' | 'hard' (argmax) | 'halftone' (Bayer) | 'diffusion' | 'card' -> (K, H, W) float32.
+
+    'card' is a printed greeting card: material `foil` is halftoned (Bayer dots, as
+    foil is stamped), the others blend softly in the space the foil leaves.
+    """
     w = soft_weights(shape, n_materials, rng)
     if style == "soft":
         return w
+    if style == "card" and n_materials > 1:
+        dots = halftone(w, "bayer")[foil]
+        rest = np.delete(np.arange(n_materials), foil)
+        out = np.zeros_like(w)
+        share = w[rest] / np.maximum(w[rest].sum(axis=0, keepdims=True), 1e-12)
+        out[rest] = share * (1.0 - dots)
+        out[foil] = dots
+        return out
     if style == "hard":
         return (np.argmax(w, axis=0)[None] == np.arange(n_materials)[:, None, None]).astype(np.float32)
     if style == "halftone":
         return halftone(w, "bayer")
     if style == "diffusion":
         return halftone(w, "diffusion")
-    raise ValueError(f"unknown mask style {style!r} (soft, hard, halftone, diffusion)")
+    raise ValueError(f"unknown mask style {style!r} (soft, hard, halftone, diffusion, card)")
 
 
 def emboss_normals(height, size_m):
