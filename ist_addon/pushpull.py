@@ -66,7 +66,7 @@ def _tap_offsets(ndim, radius, r2max=None):
 
 
 def preweight(wi, wo):
-    """cos^2(theta_d) of direction pairs (..., 3): (1 + wi.wo) / 2, as cos theta_d = |wi + wo| / 2."""
+    """cos^2(theta_d) of direction pairs (..., 3): (1 + wi.wo) / 2 (cos theta_d = |wi + wo| / 2)."""
     wi = np.asarray(wi, dtype=np.float64)
     wo = np.asarray(wo, dtype=np.float64)
     return np.clip(0.5 * (1.0 + np.sum(wi * wo, axis=-1)), 0.0, 1.0)
@@ -106,7 +106,8 @@ def _spd_solve(A, B):
         Y[:, i] = (B[:, i] - np.einsum("uj,ujk->uk", L[:, i, :i], Y[:, :i])) / L[:, i, i, None]
     X = np.empty_like(B)
     for i in range(d - 1, -1, -1):                # L^T X = Y
-        X[:, i] = (Y[:, i] - np.einsum("uj,ujk->uk", L[:, i + 1:, i], X[:, i + 1:])) / L[:, i, i, None]
+        r = Y[:, i] - np.einsum("uj,ujk->uk", L[:, i + 1:, i], X[:, i + 1:])
+        X[:, i] = r / L[:, i, i, None]
     return X
 
 
@@ -142,11 +143,28 @@ def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5
     order 0: V = sum(w f) / sum(w), the Gaussian-weighted mean (Gortler et al.).
     order 1: V = sum(w (f - b.(x - k))) / sum(w), b the slope of a Gaussian-weighted
     (sigma_slope) linear least-squares fit over the offsets |o| <= radius_slope (a ball;
-    ridge `ridge` in cells^2 on the weighted covariance).  resid: also return the fit's
-    weighted residual variance per cell (order 1; the model choice of `resample`).  A linear function is then
+    ridge `ridge` in cells^2 on the weighted covariance).  A linear function is then
     reproduced exactly from samples on one side of the centre; a lone sample (b = 0)
-    gives its own value.  W is the kernel weight in both cases.
+    gives its own value.  W is the kernel weight in both cases.  resid (order 1): also
+    return the slope fit's weighted residual variance per cell (the model choice of
+    `resample`).
     """
+    shape = tuple(int(s) for s in shape)
+    n_cells = int(np.prod(shape))
+    nch = np.shape(values)[1]
+    cells, Wc, Vc, Rc = _splat_cells(coords, values, weights, shape, periodic, tex, sigma, radius,
+                                     order, ridge, sigma_slope, radius_slope, resid)
+    out = []
+    for a in (Wc, Vc) + ((Rc,) if resid else ()):
+        full = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
+        full[cells] = a
+        out.append(full.reshape(n_tex, n_cells, nch))
+    return tuple(out)
+
+
+def _splat_cells(coords, values, weights, shape, periodic, tex, sigma, radius, order, ridge,
+                 sigma_slope, radius_slope, resid):
+    """splat on the cells it touches: (flat cell index (U,), W, V, residual or None)."""
     coords = np.asarray(coords, dtype=np.float64)
     values = np.asarray(values, dtype=np.float64)
     weights = np.asarray(weights, dtype=np.float64)
@@ -158,14 +176,10 @@ def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5
     tex = np.zeros(n, dtype=np.int64) if tex is None else np.asarray(tex, dtype=np.int64)
     keep = np.all(np.isfinite(coords), axis=1) & np.any(weights > 0, axis=1)
     x, v, w, t = coords[keep], values[keep], weights[keep], tex[keep]
-    W = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
-    V = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
-    out = (W.reshape(n_tex, n_cells, nch), V.reshape(n_tex, n_cells, nch))
-    if resid:
-        Rv = np.zeros((n_tex * n_cells, nch), dtype=np.float32)
-        out = out + (Rv.reshape(n_tex, n_cells, nch),)
+    empty = (np.zeros(0, np.int64), np.zeros((0, nch), np.float32), np.zeros((0, nch), np.float32),
+             np.zeros((0, nch), np.float32) if resid else None)
     if len(x) == 0:
-        return out
+        return empty
     if order >= 1:
         offs = _tap_offsets(ndim, max(radius, int(radius_slope)))
         narrow_off = np.all(np.abs(offs) <= radius, axis=1)
@@ -176,11 +190,14 @@ def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5
         narrow_off = np.ones(len(offs), dtype=bool)
     tg, dx, src, oid = _pairs(x, t, shape, periodic, offs, n_cells, strides)
     if len(tg) == 0:
-        return out
+        return empty
     d2 = np.sum(dx * dx, axis=1)
     nm = narrow_off[oid]
     uniq, inv_n = np.unique(tg[nm], return_inverse=True)
     U = len(uniq)
+    W = np.zeros((U, nch), dtype=np.float32)
+    V = np.zeros((U, nch), dtype=np.float32)
+    Rv = np.zeros((U, nch), dtype=np.float32) if resid else None
     gn = np.exp(-d2[nm] / (2.0 * sigma * sigma))
     dxn, srcn = dx[nm], src[nm]
     if order >= 1:
@@ -225,16 +242,16 @@ def splat(coords, values, weights, shape, periodic, tex=None, n_tex=1, sigma=0.5
                 for j, c in enumerate(chans):
                     cff = (np.bincount(inv_w, weights=ww * fw[:, j] ** 2, minlength=U) / S0
                            - mf[:, j] ** 2)
-                    Rv[uniq, c] = np.maximum(cff - np.sum(slope[:, :, j] * Cxf[:, :, j], axis=1), 0)
+                    Rv[:, c] = np.maximum(cff - np.sum(slope[:, :, j] * Cxf[:, :, j], axis=1), 0)
             del fw, Cxx, Cxf
             n1 = np.stack([np.bincount(inv_n, weights=wn * dxn[:, a], minlength=U)
                            for a in range(ndim)], axis=1)
             nf = nf - np.einsum("ua,uak->uk", n1, slope)
         est = np.where(s0[:, None] > 0, nf / np.where(s0 > 0, s0, 1)[:, None], 0.0)
         for j, c in enumerate(chans):
-            W[uniq, c] = s0
-            V[uniq, c] = est[:, j]
-    return out
+            W[:, c] = s0
+            V[:, c] = est[:, j]
+    return uniq, W, V, Rv
 
 
 def _sum_pairs(a, axis):
@@ -327,16 +344,19 @@ def resample(grid, wi, wo, f_r, conf, tex=None, n_tex=1, sigma=0.5, radius=1, w_
     nch = f_r.shape[1]
     # both models in one splat: g = f_r cos^2(theta_d) (channels :nch) and f_r itself
     vals = np.concatenate([f_r * preweight(wi, wo)[:, None], f_r], axis=1)
-    out = splat(x, vals, w, grid.shape, grid.periodic, tex=tex, n_tex=n_tex, sigma=sigma,
-                radius=radius, order=order, ridge=ridge, sigma_slope=sigma_slope,
-                radius_slope=radius_slope, resid=order >= 1)
-    W, E = out[0][..., :nch], out[1]
+    cells, Wc, E, R = _splat_cells(x, vals, w, grid.shape, grid.periodic, tex, sigma, radius,
+                                   order, ridge, sigma_slope, radius_slope, order >= 1)
     np.maximum(E, 0, out=E)                       # f_r >= 0 (the slope may overshoot)
-    pc = centre_preweight(grid).astype(np.float32)[None, :, None]
-    F = E[..., :nch] / pc                         # f_r at the centres from the g model
+    pc = centre_preweight(grid).astype(np.float32)[cells % grid.n_cells][:, None]
+    Fc = E[:, :nch] / pc                          # f_r at the centres from the g model
     if order >= 1:                                # keep f_r's own fit where it is more linear
-        R = out[2]
-        F = np.where(R[..., nch:] < R[..., :nch] / (pc * pc), E[..., nch:], F)
+        Fc = np.where(R[:, nch:] < R[:, :nch] / (pc * pc), E[:, nch:], Fc)
+    W = np.zeros((n_tex * grid.n_cells, nch), dtype=np.float32)
+    F = np.zeros_like(W)
+    W[cells] = Wc[:, :nch]
+    F[cells] = Fc
+    del Wc, E, R, Fc
+    W, F = W.reshape(n_tex, grid.n_cells, nch), F.reshape(n_tex, grid.n_cells, nch)
     V, C = push_pull(W, F, grid.shape, w_full=w_full, w_own=w_own * w_full)
     C *= horizon_ok(grid)[None, :, None]
     return V, C
