@@ -341,7 +341,12 @@ class IST_OT_import_capture(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         if bpy.app.background or context.window is None:
-            return self._end(context, self._session.wait())
+            try:
+                state = self._session.wait()
+            except BaseException:           # Ctrl+C in `blender -b`: do not orphan the child
+                self._session.cancel()
+                raise
+            return self._end(context, state)
         self._timer = wm.event_timer_add(0.1, window=context.window)
         wm.modal_handler_add(self)
         wm.progress_begin(0, 100)

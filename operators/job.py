@@ -85,7 +85,9 @@ class Job:
             self.argv, cwd=self.cwd, env=self.env, stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1,
             encoding="utf-8", errors="replace",
-            start_new_session=True)           # Ctrl+C in Blender's terminal is not ours
+            # Ctrl+C in Blender's terminal is not ours; no console window on Windows.
+            start_new_session=os.name != "nt",
+            creationflags=getattr(subprocess, "CREATE_NO_WINDOW", 0))
         self.started_at = time.monotonic()
         for stream, fn in ((self.proc.stderr, self._read_stderr), (self.proc.stdout, self._read_stdout)):
             t = threading.Thread(target=fn, args=(stream,), daemon=True)

@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -90,6 +91,8 @@ ops = importlib.import_module(MOD + ".operators.import_ops")
 coverage = importlib.import_module(MOD + ".operators.coverage")
 R["paths"] = ops.core_python_paths()
 R["coverage"] = coverage.summary(cap)
+R["coverage_cached"] = coverage.summary(cap) is coverage.summary(os.path.join(cap, ""))
+R["coverage_bad"] = coverage.summary(bad)
 os.makedirs(os.path.join(work, "scene"))
 bpy.ops.wm.save_as_mainfile(filepath=os.path.join(work, "scene", "scene.blend"))
 for o in bpy.context.scene.objects:          # the startup cube: a new plane, not the cube
@@ -222,6 +225,8 @@ def _linux_zip():
     zips = [z] if z else glob.glob(str(ROOT / "dist" / "*linux_x64.zip"))
     if not zips or not os.path.isfile(zips[0]):
         pytest.fail("dist/*linux_x64.zip missing: run `make package` (make test does)")
+    if "operators/import_ops.py" not in zipfile.ZipFile(zips[0]).namelist():
+        pytest.fail(f"{zips[0]} has no operators/import_ops.py: stale, run `make package`")
     return zips[0]
 
 
@@ -285,6 +290,9 @@ def test_panel_coverage_summary_without_pixels(run):
     assert c["ok"] and c["images"] == 24 and c["resolution"] == [16, 16]
     assert c["lights"] == 24 and c["views"] == 24
     assert 0.0 <= c["light_zenith"][0] < c["light_zenith"][1] <= 90.0
+    assert run["coverage_cached"]
+    bad = run["coverage_bad"]
+    assert not bad["ok"] and "0005.exr" in bad["error"]
 
 
 def test_capture_imports_end_to_end_in_background_mode(run):
