@@ -27,6 +27,10 @@ test: $(STAMP) package
 demo: $(STAMP)
 	$(PY) -m ist_addon synth --preset demo --out $(OUT)/capture --force
 	$(PY) -m ist_addon inspect $(OUT)/capture --plot $(OUT)/coverage.png
+	$(PY) -m ist_addon decompose $(OUT)/capture -o $(OUT)/demo.ist --force
+	$(PY) -m ist_addon report $(OUT)/demo.ist -o $(OUT)/report
+	@echo "demo outputs: capture $(OUT)/capture (ground truth in truth/), coverage $(OUT)/coverage.png,"
+	@echo "              shade tree $(OUT)/demo.ist, report $(OUT)/report/index.html"
 
 wheels/.stamp: Makefile blender_manifest.toml
 	@mkdir -p wheels

@@ -32,6 +32,7 @@ from .tree import Basis, Leaf, ShadeTree, Term
 
 LEVELS = ("tabular", "2d", "1d")
 TERMS_ROWS = 8192       # rows used to score each K when terms='auto'
+TERMS_GAIN = 0.2        # relative held-out gain one more term must bring
 BRDF_FIT = dict(tol=1e-5, max_iter=150, n_restarts=2)   # BRDF level (Section 4.3.2)
 
 
@@ -97,8 +98,9 @@ def _rows_for_fit(V, C, color_on):
 
 
 def choose_terms(V, C, opts, progress):
-    """terms='auto': K with the lowest held-out RMS on 10% of the entries (seeded),
-    preferring the smaller K when within 2% (Section 8 leaves this open)."""
+    """terms='auto' (Section 8 leaves the choice open): hold out 10% of the entries
+    (seeded), fit K = 1..max_terms, and keep the smallest K beyond which one more term
+    lowers the held-out RMS by less than TERMS_GAIN."""
     rng = np.random.default_rng(opts.seed + 1)
     if V.shape[0] > TERMS_ROWS:          # choosing K needs far fewer rows than fitting W
         rows = np.sort(rng.choice(V.shape[0], TERMS_ROWS, replace=False))
@@ -112,8 +114,13 @@ def choose_terms(V, C, opts, progress):
         d = np.where(held, (V - R) * C, 0.0)
         scores[K] = float(np.sqrt(np.sum(d * d) / max(np.count_nonzero(held), 1)))
         progress("terms", K / opts.max_terms, f"K={K}: held-out RMS {scores[K]:.4g}")
-    best = min(scores.values())
-    K = min(k for k, s in scores.items() if s <= 1.02 * best)
+    # The smallest K after which one more term buys less than GAIN of held-out error:
+    # past that point extra terms fit noise and model error, not new materials.
+    K = max(scores)
+    for k in range(1, max(scores)):
+        if scores[k + 1] > (1.0 - TERMS_GAIN) * scores[k]:
+            K = k
+            break
     return K, scores
 
 
