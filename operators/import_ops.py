@@ -240,9 +240,11 @@ class DecomposeSession:
         msg = j.error_message()
         if j.returncode != 0 and not any(l.startswith("error:") for l in j.stderr_tail.splitlines()):
             where = f" during {j.last['stage']} ({j.last.get('message', '')})" if j.last else ""
-            tail = j.stderr_tail.strip()
+            # A Python traceback ends with the error; faulthandler starts with the crash site.
+            lines = j.fatal_lines or j.stderr_tail.splitlines()[-6:]
+            tail = "\n".join(l if len(l) <= 160 else l[:157] + "..." for l in lines)
             msg = (f"decomposition process {jobmod.describe_exit(j.returncode)}{where}"
-                   + (f"; last stderr: {tail[-600:]}" if tail else "; no stderr output"))
+                   + (f"; last stderr: {tail}" if tail else "; no stderr output"))
         elif j.returncode == 0:
             msg = f"decomposition finished but wrote no tree at {self.out}"
         return msg

@@ -47,6 +47,7 @@ def child_env(paths, base=None):
             keep.append(p)
     env["PYTHONPATH"] = os.pathsep.join(keep)
     env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONFAULTHANDLER"] = "1"         # a segfault in a C extension still leaves a trace
     return env
 
 
@@ -71,6 +72,8 @@ class Job:
         self.cancelled = False
         self.last = None                      # last progress record
         self.stdout_lines = []
+        self.fatal = None                     # "Fatal Python error: ..." (faulthandler)
+        self.fatal_lines = []                 # it and the innermost frames after it
         self._tail = collections.deque(maxlen=tail_lines)
         self._q = queue.Queue()
         self._threads = []
@@ -172,6 +175,10 @@ class Job:
                 self._q.put(rec)
             elif line.strip():
                 self._tail.append(line)
+                if line.startswith("Fatal Python error") and self.fatal is None:
+                    self.fatal = line
+                if self.fatal is not None and len(self.fatal_lines) < 8:
+                    self.fatal_lines.append(line)
         stream.close()
 
     def _read_stdout(self, stream):
@@ -206,4 +213,6 @@ class Job:
             return "cancelled"
         tail = " | ".join(list(self._tail)[-4:])
         what = f"decomposition process failed ({describe_exit(self.returncode)})"
+        if self.fatal and self.fatal not in tail:
+            tail = f"{self.fatal} | ... | {tail}"
         return f"{what}: {tail}" if tail else what

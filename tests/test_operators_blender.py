@@ -118,7 +118,7 @@ def cancel():
             "leftovers": leftovers(), "active": len(ops.ACTIVE), "running": wm.ist_job.running}
 
 
-def killed():
+def killed(sig):
     before = names()
     seen = {}
 
@@ -128,7 +128,7 @@ def killed():
             for s in list(ops.ACTIVE):
                 if s.records and s.job.pid:
                     seen["pid"] = s.job.pid
-                    os.kill(s.job.pid, signal.SIGKILL)
+                    os.kill(s.job.pid, sig)
                     return
             time.sleep(0.01)
 
@@ -209,7 +209,8 @@ def import_tree():
             "material2": material_summary(m2) if m2 else None, "not_a_tree": err}
 
 
-for name, fn in (("cancel", cancel), ("killed", killed), ("core_error", core_error),
+for name, fn in (("cancel", cancel), ("killed", lambda: killed(signal.SIGKILL)),
+                 ("crashed", lambda: killed(signal.SIGSEGV)), ("core_error", core_error),
                  ("tabular", tabular),
                  ("import_capture", import_capture), ("import_tree", import_tree)):
     run(name, fn)
@@ -350,6 +351,15 @@ def test_a_killed_process_is_reported_and_changes_nothing(run):
     assert k["error"] and "decomposition process killed by SIGKILL during" in k["error"]
     assert "Traceback" not in k["error"]
     assert k["same"] and k["leftovers"] == [] and k["active"] == 0
+
+
+def test_a_crashed_process_is_reported_with_its_stderr_tail(run):
+    c = _ok(run["crashed"])                 # SIGSEGV: as a crash in a C extension
+    assert c["killed"]
+    assert c["error"] and "decomposition process killed by SIGSEGV during" in c["error"]
+    assert "last stderr: Fatal Python error: Segmentation fault" in c["error"]
+    assert "(most recent call first):" in c["error"] and "ist_addon" in c["error"]   # crash site
+    assert c["same"] and c["leftovers"] == [] and c["active"] == 0
 
 
 def test_a_core_error_is_reported_with_its_message(run):

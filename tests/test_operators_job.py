@@ -109,6 +109,19 @@ def test_kill_9_is_reported_as_a_signal():
     assert jobmod.describe_exit(-15) == "killed by SIGTERM" and jobmod.describe_exit(2) == "exit status 2"
 
 
+def test_a_segfault_leaves_the_faulthandler_trace_in_the_tail():
+    code = "import sys, time\nprint('ready', file=sys.stderr, flush=True)\ntime.sleep(30)"
+    job = jobmod.Job(_py(code), env=jobmod.child_env([])).start()
+    while "ready" not in job.stderr_tail and job.running:
+        time.sleep(0.02)
+    os.kill(job.pid, signal.SIGSEGV)
+    assert job.wait(timeout=30) == -signal.SIGSEGV
+    assert job.fatal == "Fatal Python error: Segmentation fault"
+    assert job.fatal_lines[0] == job.fatal and any("line 3 in <module>" in l for l in job.fatal_lines)
+    msg = job.error_message()
+    assert "killed by SIGSEGV" in msg and "Fatal Python error: Segmentation fault" in msg
+
+
 def test_cancel_kills_a_child_that_ignores_sigterm_within_one_second():
     code = "import signal, sys, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n" \
            "print('ready', file=sys.stderr, flush=True)\ntime.sleep(60)"
@@ -154,4 +167,4 @@ def test_decompose_argv_is_accepted_by_the_core_parser():
 def test_child_env_puts_paths_first_without_duplicates():
     env = jobmod.child_env(["/ext", "/site", "/ext"], base={"PYTHONPATH": "/old:/site", "X": "1"})
     assert env["PYTHONPATH"] == os.pathsep.join(["/ext", "/site", "/old"])
-    assert env["X"] == "1" and env["PYTHONUNBUFFERED"] == "1"
+    assert env["X"] == "1" and env["PYTHONUNBUFFERED"] == "1" and env["PYTHONFAULTHANDLER"] == "1"
