@@ -86,6 +86,8 @@ res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_def
                                                enable_on_install=True)
 R["install"] = {"result": sorted(res), "enabled": MOD in bpy.context.preferences.addons,
                 "registered": registered()}
+R["heavy_on_enable"] = sorted(m for m in sys.modules if m.startswith(MOD + ".ist_addon")
+                              or m == MOD + ".node_groups.build")
 import importlib
 ops = importlib.import_module(MOD + ".operators.import_ops")
 coverage = importlib.import_module(MOD + ".operators.coverage")
@@ -276,6 +278,10 @@ def test_zip_installs_registers_everything_and_disabling_removes_it(run):
     assert gone["registered"] == {"ist_capture": False, "ist": False, "cancel_job": False,
                                   "scene_props": False, "wm_props": False, "file_handler": False,
                                   "panels": [False, False], "menu": False}
+
+
+def test_enabling_imports_neither_the_core_nor_the_node_builder(run):
+    assert run["heavy_on_enable"] == []
 
 
 def test_child_python_path_is_the_installed_extension_and_its_wheels(run):
