@@ -31,8 +31,9 @@ from .threads import single_thread
 from .tree import Basis, Leaf, ShadeTree, Term
 
 LEVELS = ("tabular", "2d", "1d")
-TERMS_ROWS = 8192       # rows used to score each K when terms='auto'
+TERMS_ROWS = 4096       # rows used to score each K when terms='auto'
 TERMS_GAIN = 0.2        # relative held-out gain one more term must bring
+ENERGY_FIT = dict(tol=1e-4, max_iter=30)  # dual of the energy H-step; exact feasibility is kept
 BRDF_FIT = dict(tol=1e-5, max_iter=150, n_restarts=2)   # BRDF level (Section 4.3.2)
 
 
@@ -147,22 +148,24 @@ def tabular_bases(W_B, Vg, Cg, grid, conf_floor, color_on):
     (Sections 4.3.1, 4.4.2). Returns rho (K, n_cells, 3) and its confidence."""
     n, m, _ = Vg.shape
     K = W_B.shape[1]
-    dw = grid.dw()
     ok = grid.horizon_ok()
-    Ce = np.where(ok[None, :, None], np.maximum(Cg, conf_floor), 0.0)
+    cols = np.nonzero(ok)[0]          # cells below the horizon stay 0 (Section 4.4.1)
+    dw = grid.dw()[cols]
+    Ce = np.maximum(Cg[:, cols], conf_floor)
 
     def h_step(Wr, Vr, Cr):
-        st = HStats(K, m, weighted=True)
+        st = HStats(K, len(cols), weighted=True)
         st.add(Wr.astype(np.float64), Vr.astype(np.float64), Cr.astype(np.float64) ** 2)
-        return energy_h_step(st.gram(), st.Bh, dw)[0].T
+        return energy_h_step(st.gram(), st.Bh, dw, **ENERGY_FIT)[0].T
 
     rho = np.zeros((K, m, 3))
+    Vc = Vg[:, cols]
     if color_on == "brdf":
         for ch in range(3):          # columns of different channels do not interact
-            rho[:, :, ch] = h_step(W_B, Vg[:, :, ch], Ce[:, :, ch])
+            rho[:, cols, ch] = h_step(W_B, Vc[:, :, ch], Ce[:, :, ch])
     else:                            # one gray basis, rows (texel, channel)
-        stack = lambda a: a.transpose(0, 2, 1).reshape(n * 3, m)
-        rho[:] = h_step(W_B, stack(Vg), stack(Ce))[:, :, None]
+        stack = lambda a: a.transpose(0, 2, 1).reshape(n * 3, len(cols))
+        rho[:, cols, :] = h_step(W_B, stack(Vc), stack(Ce))[:, :, None]
     # Confidence of basis t in a cell: the mean data confidence, weighted by W's use of t.
     wsum = np.abs(W_B).reshape(n, -1, K).sum(axis=1) if color_on == "weights" else np.abs(W_B)
     wn = wsum / np.maximum(wsum.sum(0, keepdims=True), 1e-12)
@@ -326,7 +329,8 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     else:
         K = opts.terms
     progress("weights", 0.0, f"SACLS with K={K}")
-    fit = sacls(Vf, K, opts.lam, opts.mu, C=Cf, seed=opts.seed)
+    # Full confidence everywhere: the unweighted solver (one shared Gram) is exact and faster.
+    fit = sacls(Vf, K, opts.lam, opts.mu, C=None if Cf.min() >= 1 else Cf, seed=opts.seed)
     progress("weights", 1.0, f"SACLS: {fit.n_iter} iterations", fit.objective[-1])
 
     # W at the full rows' texels; tabular BRDFs from those rows (Section 4.4.2).
