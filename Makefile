@@ -29,8 +29,10 @@ demo: $(STAMP)
 	$(PY) -m ist_addon inspect $(OUT)/capture --plot $(OUT)/coverage.png
 	$(PY) -m ist_addon decompose $(OUT)/capture -o $(OUT)/demo.ist --force
 	$(PY) -m ist_addon report $(OUT)/demo.ist -o $(OUT)/report
+	$(PY) tools/render_tree.py $(OUT)/demo.ist --out $(OUT)/renders --blend $(abspath $(OUT))/demo.blend --png $(OUT)/render.png
 	@echo "demo outputs: capture $(OUT)/capture (ground truth in truth/), coverage $(OUT)/coverage.png,"
-	@echo "              shade tree $(OUT)/demo.ist, report $(OUT)/report/index.html"
+	@echo "              shade tree $(OUT)/demo.ist, report $(OUT)/report/index.html,"
+	@echo "              Blender scene $(OUT)/demo.blend and its Cycles render $(OUT)/render.png"
 
 wheels/.stamp: Makefile blender_manifest.toml
 	@mkdir -p wheels
