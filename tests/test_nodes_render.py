@@ -189,31 +189,8 @@ def test_build_time_for_four_terms_and_512px_weights(tmp_path):
 # ------------------------------------------------------------------ Blender side (script)
 
 def _scene(tree):
-    import bpy
-    from node_groups.build import ensure_key_light
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    H, W = tree.shape
-    scene.render.engine = "CYCLES"
-    cy = scene.cycles
-    cy.device, cy.samples, cy.use_denoising, cy.use_adaptive_sampling = "CPU", 1, False, False
-    cy.max_bounces = 0
-    cy.pixel_filter_type, cy.filter_width = "BOX", 0.01
-    scene.render.resolution_x, scene.render.resolution_y = W, H
-    scene.render.resolution_percentage = 100
-    vs = scene.view_settings
-    vs.view_transform, vs.look, vs.exposure, vs.gamma = "Standard", "None", 0.0, 1.0
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
-    scene.world = bpy.data.worlds.new("black")
-    scene.world.color = (0, 0, 0)
-    cam = bpy.data.cameras.new("cam")
-    cam.type, cam.ortho_scale = "ORTHO", max(tree.size_m)
-    cam_obj = bpy.data.objects.new("cam", cam)
-    cam_obj.location = (0, 0, 1)
-    scene.collection.objects.link(cam_obj)
-    scene.camera = cam_obj
-    return scene, ensure_key_light(scene)
+    from node_groups.scene import reference_scene
+    return reference_scene(tree)
 
 
 def _aim(light, euler_deg):

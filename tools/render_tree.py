@@ -21,29 +21,9 @@ sys.path.insert(0, str(ROOT))
 
 
 def setup_scene(tree, samples=1):
-    import bpy
-    from node_groups.build import build_material, build_plane, ensure_key_light
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    scene = bpy.context.scene
-    H, W = tree.shape
-    scene.render.engine = "CYCLES"
-    cy = scene.cycles
-    cy.device, cy.samples, cy.use_denoising, cy.use_adaptive_sampling = "CPU", samples, False, False
-    cy.max_bounces = 0
-    cy.pixel_filter_type, cy.filter_width = "BOX", 0.01
-    scene.render.resolution_x, scene.render.resolution_y = W, H
-    scene.render.resolution_percentage = 100
-    vs = scene.view_settings
-    vs.view_transform, vs.look, vs.exposure, vs.gamma = "Standard", "None", 0.0, 1.0
-    scene.world = bpy.data.worlds.new("black")
-    scene.world.color = (0, 0, 0)
-    cam = bpy.data.cameras.new("IST Camera")
-    cam.type, cam.ortho_scale = "ORTHO", max(tree.size_m or (1.0, 1.0))
-    cam_obj = bpy.data.objects.new("IST Camera", cam)
-    cam_obj.location = (0, 0, 1)
-    scene.collection.objects.link(cam_obj)
-    scene.camera = cam_obj
-    light = ensure_key_light(scene)
+    from node_groups.build import build_material, build_plane
+    from node_groups.scene import reference_scene
+    scene, light = reference_scene(tree, samples)
     mat = build_material(tree, "IST Material", light=light, pack=True)
     build_plane(tree, "IST Plane", material=mat)
     return scene, light

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ISTError
+from ..geometry import plane_positions
 from ..rusink import to_frame
 from . import brdf
 from .masks import emboss_normals, make_masks, smooth_noise, swirl_tangents
@@ -141,12 +142,7 @@ def _vec(v):
 
 def texel_positions(W, H, size_m=SIZE_M):
     """(H, W, 3) texel centres in the sample frame (CAPTURE_FORMAT.md)."""
-    c = (np.arange(W) + 0.5) / W - 0.5
-    r = 0.5 - (np.arange(H) + 0.5) / H
-    pos = np.zeros((H, W, 3))
-    pos[..., 0] = c[None, :] * size_m[0]
-    pos[..., 1] = r[:, None] * size_m[1]
-    return pos
+    return plane_positions(H, W, size_m)
 
 
 def render(materials, weights, normals, tangents, wi, wo, E, uniform_frame):
