@@ -317,6 +317,10 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
     from .matrix import subsample
     opts = (opts or Options()).checked()
+    if not capture.planar:
+        raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
+                       "texel needs its own normal; normal estimation for decompose (Tree 3, Section 5) "
+                       "is not available yet")
     progress = progress or _noop
     grid = IsoGrid()
     progress("matrix", 0.0, f"reading {capture.n_images} images")

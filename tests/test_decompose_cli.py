@@ -116,3 +116,14 @@ def test_sigterm_cancels_and_leaves_nothing(tmp_path):
     assert proc.returncode == 130, rest
     assert "cancelled" in rest and "Traceback" not in rest
     assert sorted(os.listdir(tmp_path)) == ["cap"]
+
+
+def test_non_planar_capture_is_refused_with_a_clear_message(tmp_path):
+    from capture_fixtures import listing, write_diligent
+    folder = tmp_path / "ball"
+    write_diligent(folder)
+    before = listing(tmp_path)
+    p = _run("decompose", folder, "-o", tmp_path / "ball.ist")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert "not planar" in p.stderr and str(folder) in p.stderr
+    assert listing(tmp_path) == before
