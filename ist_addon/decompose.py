@@ -20,11 +20,11 @@ import numpy as np
 
 from . import __version__
 from .errors import ISTError
-from .evaluate import eval_basis, eval_svbrdf, rgb_to_hsv
-from .factor import acls, factor_brdf, sacls
+from .evaluate import eval_basis, eval_svbrdf, half_diff_coords, rgb_to_hsv
+from .factor import acls, factor_brdf, nnqp, sacls
 from .factor.energy import energy_h_step
 from .factor.steps import HStats
-from .grid import IsoGrid
+from .grid import AnisoGrid, IsoGrid
 from .pushpull import resample
 from .relight import CosineRMS
 from .threads import single_thread
@@ -34,6 +34,8 @@ LEVELS = ("tabular", "2d", "1d")
 TERMS_ROWS = 4096       # rows used to score each K when terms='auto'
 TERMS_GAIN = 0.2        # relative held-out gain one more term must bring
 ENERGY_FIT = dict(tol=1e-4, max_iter=30)  # dual of the energy H-step; exact feasibility is kept
+ANISO_ROWS = 16         # full rows on the 1.8M-cell anisotropic grid (memory: ~22 MB a row)
+ANISO_ENERGY_FIT = dict(tol=1e-3, max_iter=8)
 BRDF_FIT = dict(tol=1e-5, max_iter=150, n_restarts=2)   # BRDF level (Section 4.3.2)
 
 
@@ -49,6 +51,7 @@ class Options:
     mu: float = 10.0            # sum-to-one, units of var(V)
     seed: int = 0
     max_terms: int = 5          # largest K tried by terms='auto'
+    grid: str = "isotropic"     # 'isotropic' | 'anisotropic' (64x64 parabolic w_h map)
     n_columns: int = 50
     n_rows: int = 100
     conf_floor: float = 0.05    # confidence kept for push-pull-filled cells (Section 4.4.1)
@@ -62,7 +65,7 @@ class Options:
             if not 1 <= self.terms <= 12:
                 raise ISTError(f"terms must be between 1 and 12, got {self.terms}")
         for name, allowed in (("levels", LEVELS), ("color_on", ("brdf", "weights")),
-                              ("curves", ("rgb", "hsv"))):
+                              ("curves", ("rgb", "hsv")), ("grid", ("isotropic", "anisotropic"))):
             if getattr(self, name) not in allowed:
                 raise ISTError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         for name in ("lam", "mu"):
@@ -156,7 +159,8 @@ def tabular_bases(W_B, Vg, Cg, grid, conf_floor, color_on):
     def h_step(Wr, Vr, Cr):
         st = HStats(K, len(cols), weighted=True)
         st.add(Wr.astype(np.float64), Vr.astype(np.float64), Cr.astype(np.float64) ** 2)
-        return energy_h_step(st.gram(), st.Bh, dw, **ENERGY_FIT)[0].T
+        fit_opts = ENERGY_FIT if grid.kind == "isotropic" else ANISO_ENERGY_FIT
+        return energy_h_step(st.gram(), st.Bh, dw, **fit_opts)[0].T
 
     rho = np.zeros((K, m, 3))
     Vc = Vg[:, cols]
@@ -176,9 +180,14 @@ def tabular_bases(W_B, Vg, Cg, grid, conf_floor, color_on):
 # ---------------------------------------------------------------- steps 4-5: BRDF level
 
 def _axes(grid):
-    th, td, pd = grid.centres()
+    """Sample coordinates of each grid axis, and the axis names of a tabular leaf."""
     s = grid.shape
-    return (th.reshape(s)[:, 0, 0], td.reshape(s)[0, :, 0], pd.reshape(s)[0, 0, :])
+    c = [a.reshape(s) for a in grid.centres()]
+    idx = lambda a, ax: a[tuple(slice(None) if i == ax else 0 for i in range(len(s)))]
+    coords = tuple(idx(a, i) for i, a in enumerate(c))
+    names = ("theta_h", "theta_d", "phi_d") if grid.kind == "isotropic" else \
+        ("para_u", "para_v", "theta_d", "phi_d")
+    return coords, names
 
 
 def radiance_weight(grid):
@@ -194,8 +203,10 @@ def radiance_weight(grid):
 
 def brdf_terms(rho, conf, grid, opts):
     """One basis: (2D terms, 1D terms) from its table (Section 4.3.2)."""
+    if grid.kind == "anisotropic":
+        return aniso_terms(rho, conf, grid, opts), None, None
     n_h, n_d, n_p = grid.shape
-    th, td, pd = _axes(grid)
+    (th, td, pd), _ = _axes(grid)
     Rho = rho.reshape(n_h, n_d * n_p * 3)
     Cw = (np.maximum(conf, 0.0) * radiance_weight(grid)[:, None]).reshape(n_h, -1)
     with single_thread():   # many small solves: BLAS threads only add overhead
@@ -219,6 +230,42 @@ def brdf_terms(rho, conf, grid, opts):
     return terms2, terms1, bf
 
 
+def aniso_terms(rho, conf, grid, opts, n_iter=60):
+    """Anisotropic basis -> 2D terms (Section 4.3.2, stopping at the 2D maps):
+    rho(w_h, w_d) ~ g_0(w_d) + f_1(w_h) g_1(w_d), f_1 a 64x64 parabolic map of w_h.
+
+    The value constraint (f_0 = 1) is built in; alternating exact non-negative least
+    squares, so the weighted objective never increases.
+    """
+    n_u, n_v, n_d, n_p = grid.shape
+    (pu, pv, td, pd), _ = _axes(grid)
+    R = rho.reshape(n_u * n_v, -1)
+    C2 = ((np.maximum(conf, 0.0) * radiance_weight(grid)[:, None]).reshape(n_u * n_v, -1)) ** 2
+    f = np.where(C2.sum(1) > 0, 1.0, 0.0) * np.linspace(1.0, 0.0, n_u * n_v)   # any start
+    prev = np.inf
+    for _ in range(n_iter):
+        # g step: per column, 2 unknowns (g_0, g_1) with design [1, f].
+        G = np.stack([np.stack([C2.sum(0), C2.T @ f], -1),
+                      np.stack([C2.T @ f, C2.T @ (f * f)], -1)], -2)
+        B = np.stack([(C2 * R).sum(0), (C2 * R).T @ f], -1)
+        g, _, _ = nnqp(G + 1e-12 * np.eye(2), B)
+        # f step: per row, one unknown.
+        num = ((C2 * (R - g[:, 0][None, :])) * g[:, 1][None, :]).sum(1)
+        den = (C2 * g[:, 1][None, :] ** 2).sum(1)
+        f = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
+        obj = float((C2 * (R - g[:, 0][None, :] - f[:, None] * g[:, 1][None, :]) ** 2).sum())
+        if prev - obj <= 1e-7 * max(obj, 1e-300):
+            break
+        prev = obj
+    top = f.max()
+    if top > 0:
+        f, g[:, 1] = f / top, g[:, 1] * top
+    gd = lambda col: col.reshape(n_d, n_p, 3)
+    return [Term([Leaf(("theta_d", "phi_d"), (td, pd), gd(g[:, 0]), role="g_d")], "diffuse"),
+            Term([Leaf(("para_u", "para_v"), (pu, pv), f.reshape(n_u, n_v, 1), role="f_h"),
+                  Leaf(("theta_d", "phi_d"), (td, pd), gd(g[:, 1]), role="g_d")], "specular")]
+
+
 def _rank1(g, gc, seed):
     """g(theta_d, phi_d, lambda) ~ s(theta_d, lambda) r(phi_d), r scaled to max 1 (1D level)."""
     n_d, n_p, _ = g.shape
@@ -239,11 +286,10 @@ def _rank1(g, gc, seed):
 
 def basis_energy(basis, grid, use_tabular=False):
     """(3,) sum_c rho_c dw_c per channel at the grid's cell centres (Section 4.3.1)."""
-    th, td, pd = grid.centres()
-    coords = {"theta_h": th, "theta_d": td, "phi_d": pd, "phi_h": np.zeros_like(th)}
-    rho = eval_basis(basis, coords, use_tabular=use_tabular)
+    wi, wo = grid.centre_dirs()
+    rho = eval_basis(basis, half_diff_coords(wi, wo), use_tabular=use_tabular)
     w = grid.dw() * grid.horizon_ok()
-    return np.einsum("c,cl->l", w, np.broadcast_to(rho, (len(th), 3)))
+    return np.einsum("c,cl->l", w, np.broadcast_to(rho, (len(w), 3)))
 
 
 def _scale_leaf(leaf, s):
@@ -322,9 +368,13 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
                        "texel needs its own normal; normal estimation for decompose (Tree 3, Section 5) "
                        "is not available yet")
     progress = progress or _noop
-    grid = IsoGrid()
+    aniso = opts.grid == "anisotropic"
+    grid = AnisoGrid() if aniso else IsoGrid()
+    if aniso and opts.levels == "1d":
+        opts.levels = "2d"               # anisotropic trees stop at the 2D maps (Section 3)
+    n_rows = min(opts.n_rows, ANISO_ROWS) if aniso else opts.n_rows
     progress("matrix", 0.0, f"reading {capture.n_images} images")
-    sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=opts.n_rows, seed=opts.seed,
+    sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=n_rows, seed=opts.seed,
                           progress=lambda d, t: progress("matrix", d / t, f"image {d}/{t}"))
     Vf, Cf = _rows_for_fit(sub.V, sub.C, opts.color_on)
     scores = None
@@ -349,23 +399,24 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     rho, conf = tabular_bases(W_B, Vg, Cg, grid, opts.conf_floor, opts.color_on)
     progress("basis", 1.0, f"{K} tabular basis BRDFs on a {'x'.join(map(str, grid.shape))} grid")
 
-    th, td, pd = _axes(grid)
+    axes_c, axes_n = _axes(grid)
     gray = opts.color_on == "weights"
-    levels = {"tabular": [Basis([], tabular=Leaf(("theta_h", "theta_d", "phi_d"), (th, td, pd),
+    levels = {"tabular": [Basis([], tabular=Leaf(axes_n, axes_c,
                                                    rho[t].reshape(*grid.shape, 3)[..., :1 if gray else 3],
                                                    role="tabular")) for t in range(K)]}
     if opts.levels != "tabular":
         levels["2d"], levels["1d"] = [], []
         for t in range(K):
             t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts)
-            if gray:
-                for term in t1 + t2:
-                    for leaf in term.leaves:
+            for term in t2 + (t1 or []):
+                for leaf in term.leaves:
+                    if gray:
                         leaf.values, leaf.space = leaf.values[..., :1].copy(), "linear"
             levels["2d"].append(Basis(t2))
-            levels["1d"].append(Basis(t1))
+            if t1 is not None:
+                levels["1d"].append(Basis(t1))
             progress("brdf", (t + 1) / K, f"basis {t + 1}/{K} factored")
-        if opts.levels == "2d":
+        if opts.levels == "2d" or not levels["1d"]:
             del levels["1d"]
     weights = _weight_maps(sub, fit, K, capture, opts.color_on)
     conserve_energy(levels, weights, grid)

@@ -26,6 +26,8 @@ def add_arguments(p):
                    help="deepest level of the tree (default 1d: editable curves)")
     p.add_argument("--color-on", default="brdf", choices=("brdf", "weights"), dest="color_on")
     p.add_argument("--curves", default="rgb", choices=("rgb", "hsv"))
+    p.add_argument("--grid", default="isotropic", choices=("isotropic", "anisotropic"),
+                   help="anisotropic: w_h on a 64x64 parabolic map; the tree then stops at the 2D level")
     p.add_argument("--lam", type=float, default=100.0, help="sparsity weight, units of var(V) (default 100)")
     p.add_argument("--mu", type=float, default=10.0, help="sum-to-one weight, units of var(V) (default 10)")
     p.add_argument("--seed", type=int, default=0)
@@ -102,7 +104,8 @@ def run(args):
     if out.exists() and not args.force:
         raise ISTError(f"{out}: already exists; pass --force to replace it")
     opts = Options(terms=args.terms, levels=args.levels, color_on=args.color_on, curves=args.curves,
-                   lam=args.lam, mu=args.mu, seed=args.seed, max_terms=args.max_terms).checked()
+                   lam=args.lam, mu=args.mu, seed=args.seed, max_terms=args.max_terms,
+                   grid=args.grid).checked()
     capture = load_capture(args.capture)
     old = {s: signal.signal(s, _cancel) for s in (signal.SIGINT, signal.SIGTERM)}
     rep = Reporter(args.progress)

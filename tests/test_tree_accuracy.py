@@ -60,3 +60,25 @@ def test_tree_options(tmp_path, opts):
             assert any(l.space == "hsv" for l in leaves)
     err = tree.errors["levels"][tree.level]
     assert np.isfinite(err["rms"]) and err["relative"] < 0.5
+
+
+def test_anisotropic_tree_stops_at_parabolic_2d_maps(tmp_path):
+    """--grid anisotropic: w_h on the 64x64 parabolic map (Section 4.4.2), 2D level, energy <= 1."""
+    from ist_addon.decompose import basis_energy
+    from ist_addon.grid import AnisoGrid
+    from ist_addon.istfile import load_tree, save_tree
+    cap = load_capture(make_capture(tmp_path / "cap", preset="demo", size=(12, 12), n_images=200,
+                                    materials=["brushed_metal", "white_card"], mask_style="soft", seed=2))
+    tree = decompose(cap, Options(terms=2, grid="anisotropic", n_rows=8))
+    assert tree.level == "2d" and tree.options["grid"]["kind"] == "anisotropic"
+    save_tree(tree, tmp_path / "t.ist")
+    tree = load_tree(tmp_path / "t.ist")
+    grid = AnisoGrid()
+    for b in tree.bases:
+        spec = next(t for t in b.terms if t.kind == "specular")
+        f = next(l for l in spec.leaves if l.role == "f_h")
+        assert f.axes == ("para_u", "para_v") and f.values.shape == (64, 64, 1)
+        assert b.tabular.axes == ("para_u", "para_v", "theta_d", "phi_d")
+        assert basis_energy(b, grid).max() <= 1.0 + 1e-6
+    err = tree.errors["levels"]
+    assert err["2d"]["relative"] < 0.5 and err["tabular"]["relative"] < 0.5
