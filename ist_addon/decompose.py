@@ -320,10 +320,29 @@ def conserve_energy(levels, weights, grid):
         weights[t] *= np.float32(s)
 
 
+def grid_level_errors(levels, weights, capture, full, grid, Vg, Cg):
+    """Grid mode: cosine-weighted RMS of each level on the full rows' resampled cells with
+    confidence > 0.5 (E = 1), since the rows' raw samples are not kept."""
+    wi, wo = grid.centre_dirs()
+    cos_i = np.clip(wi[:, 2], 0.0, None)
+    tex = full.texels[:, 0].astype(np.int64) * capture.width + full.texels[:, 1]
+    out = {}
+    for lv, bases in levels.items():
+        tree = ShadeTree(weights=weights, bases=bases, level=lv)
+        acc = CosineRMS()
+        for b in range(len(tex)):
+            ok = Cg[b] > 0.5
+            cells = np.nonzero(ok.any(axis=1))[0]
+            pred = eval_svbrdf(tree, wi[cells], wo[cells], np.full(len(cells), tex[b]),
+                               use_tabular=(lv == "tabular"))
+            c = cos_i[cells, None]
+            acc.add(Vg[b, cells] * c, pred * c, cos_i[cells], ok[cells])
+        out[lv] = {"rms": acc.rms, "relative": acc.relative, "on": "grid cells, confidence > 0.5"}
+    return out
+
+
 def level_errors(levels, weights, capture, full):
     """Cosine-weighted RMS (Section 7) of each level on the full rows' observations."""
-    if full.mode != "observations":
-        return {}
     from .matrix import _centre_dirs
     wi, wo = _centre_dirs(capture)
     cells = full.cells
@@ -421,7 +440,10 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     weights = _weight_maps(sub, fit, K, capture, opts.color_on)
     conserve_energy(levels, weights, grid)
     progress("errors", 0.0, "errors at each level")
-    errors = level_errors(levels, weights, capture, full)
+    if full.mode == "observations":
+        errors = level_errors(levels, weights, capture, full)
+    else:
+        errors = grid_level_errors(levels, weights, capture, full, grid, Vg, Cg)
 
     bases = levels[opts.levels]
     for b, tb in zip(bases, levels["tabular"]):

@@ -82,3 +82,13 @@ def test_anisotropic_tree_stops_at_parabolic_2d_maps(tmp_path):
         assert basis_energy(b, grid).max() <= 1.0 + 1e-6
     err = tree.errors["levels"]
     assert err["2d"]["relative"] < 0.5 and err["tabular"]["relative"] < 0.5
+
+
+def test_point_light_capture_uses_grid_mode_and_reports_errors(tmp_path):
+    cap = load_capture(make_capture(tmp_path / "cap", preset="tiny", point_lights=True, n_images=100, seed=1))
+    tree = decompose(cap, Options(terms=2))
+    assert tree.options["matrix_mode"] == "grid"
+    levels = tree.errors["levels"]
+    assert set(levels) == {"tabular", "2d", "1d"}
+    for e in levels.values():
+        assert e["on"].startswith("grid cells") and 0 < e["relative"] < 0.5
