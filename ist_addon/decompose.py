@@ -14,7 +14,7 @@ The errors at each level are the paper's cosine-weighted RMS (Section 7) on the 
 rows' original observations.
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -381,7 +381,7 @@ def _weight_maps(sub, fit, K, capture, color_on):
 def decompose(capture, opts=None, progress=None, capture_hash=None):
     """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
     from .matrix import subsample
-    opts = (opts or Options()).checked()
+    opts = replace(opts or Options()).checked()      # a copy: the caller's options stay as given
     if not capture.planar:
         raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
                        "texel needs its own normal; normal estimation for decompose (Tree 3, Section 5) "

@@ -162,6 +162,7 @@ def terms_plot(cmp, path):
 def write_report(tree, out, capture=None, max_terms=5, compare=True):
     """Write the report folder atomically; returns the path of index.html."""
     out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         parts = [f"<h1>Shade tree: {tree.n_terms} terms, level {tree.level}</h1>"]

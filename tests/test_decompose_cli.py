@@ -127,3 +127,21 @@ def test_non_planar_capture_is_refused_with_a_clear_message(tmp_path):
     assert p.returncode == 2 and "Traceback" not in p.stderr
     assert "not planar" in p.stderr and str(folder) in p.stderr
     assert listing(tmp_path) == before
+
+
+def test_report_has_every_figure(tiny, tmp_path):
+    cap, out, _ = tiny
+    p = _run("report", out, "-o", tmp_path / "rep", "--capture", cap, "--max-terms", "2")
+    assert p.returncode == 0, p.stderr
+    for f in ("index.html", "weights.png", "spheres.png", "curves.png", "levels.png", "terms.png"):
+        assert (tmp_path / "rep" / f).stat().st_size > 0, f
+    cmp = json.loads((tmp_path / "rep" / "terms.json").read_text())
+    assert cmp["K"] == [1, 2] and all(len(cmp[m]) == 2 for m in ("sacls", "pca", "nmf", "kmeans"))
+    html = (tmp_path / "rep" / "index.html").read_text()
+    assert "Error at each level" in html and "SACLS against PCA" in html
+    # A folder that is not a report is never replaced.
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "keep.txt").write_text("x")
+    p = _run("report", out, "-o", tmp_path / "mine")
+    assert p.returncode == 2 and "not a report" in p.stderr
+    assert (tmp_path / "mine" / "keep.txt").read_text() == "x"
