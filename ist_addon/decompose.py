@@ -102,7 +102,7 @@ def _rows_for_fit(V, C, color_on):
 
 
 def choose_terms(V, C, opts, progress):
-    """terms='auto' (Section 8 leaves the choice open): hold out 10% of the entries
+    """terms='auto' (the paper leaves the choice of K to future work): hold out 10% of the entries
     (seeded), fit K = 1..max_terms, and keep the smallest K beyond which one more term
     lowers the held-out RMS by less than TERMS_GAIN."""
     rng = np.random.default_rng(opts.seed + 1)
@@ -147,8 +147,9 @@ def _grid_rows(full, grid, capture):
 
 
 def tabular_bases(W_B, Vg, Cg, grid, conf_floor, color_on):
-    """H for the grid with W fixed, one exact energy-constrained H-step per channel
-    (Sections 4.3.1, 4.4.2). Returns rho (K, n_cells, 3) and its confidence."""
+    """H for the grid with W fixed: one energy-constrained H-step per channel (Sections
+    4.3.1, 4.4.2), its dual solved to ENERGY_FIT's tolerance and the result scaled to be
+    exactly feasible. Returns rho (K, n_cells, 3) and its confidence."""
     n, m, _ = Vg.shape
     K = W_B.shape[1]
     ok = grid.horizon_ok()
