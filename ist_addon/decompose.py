@@ -52,6 +52,7 @@ class Options:
     seed: int = 0
     max_terms: int = 5          # largest K tried by terms='auto'
     grid: str = "isotropic"     # 'isotropic' | 'anisotropic' (64x64 parabolic w_h map)
+    normals: str = "auto"       # per-texel frames (Tree 3): 'auto' (when not planar) | 'on' | 'off' 
     n_columns: int = 50
     n_rows: int = 100
     conf_floor: float = 0.05    # confidence kept for push-pull-filled cells (Section 4.4.1)
@@ -65,7 +66,8 @@ class Options:
             if not 1 <= self.terms <= 12:
                 raise ISTError(f"terms must be between 1 and 12, got {self.terms}")
         for name, allowed in (("levels", LEVELS), ("color_on", ("brdf", "weights")),
-                              ("curves", ("rgb", "hsv")), ("grid", ("isotropic", "anisotropic"))):
+                              ("curves", ("rgb", "hsv")), ("grid", ("isotropic", "anisotropic")),
+                              ("normals", ("auto", "on", "off"))):
             if getattr(self, name) not in allowed:
                 raise ISTError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         for name in ("lam", "mu"):
@@ -368,6 +370,22 @@ def level_errors(levels, weights, capture, full):
 
 # ---------------------------------------------------------------- the pipeline
 
+def texel_frames(capture, progress):
+    """Per-texel normal and tangent maps (H, W, 3) from a Ward + Lambert fit with the
+    frame free (Section 5, step 1); +z and +x outside the mask."""
+    from .normals.fit import fit_ward
+    from .normals.samples import gather_samples
+    progress("normals", 0.0, "reading the samples of every texel")
+    samples = gather_samples(capture)
+    fit = fit_ward(samples, progress=lambda d, t: progress("normals", d / max(t, 1),
+                                                           f"Ward fit {d}/{t}"))
+    n, t = fit.maps()
+    bad = np.linalg.norm(n, axis=-1) < 0.5
+    n[bad], t[bad] = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)
+    progress("normals", 1.0, f"frames for {int((~bad).sum())} texels")
+    return n.astype(np.float32), t.astype(np.float32)
+
+
 def _weight_maps(sub, fit, K, capture, color_on):
     H, W = capture.height, capture.width
     weights = np.zeros((K, H * W, 3 if color_on == "weights" else 1), np.float32)
@@ -383,11 +401,14 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
     from .matrix import subsample
     opts = replace(opts or Options()).checked()      # a copy: the caller's options stay as given
-    if not capture.planar:
+    use_frames = opts.normals == "on" or (opts.normals == "auto" and not capture.planar)
+    if not capture.planar and not use_frames:
         raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
-                       "texel needs its own normal; normal estimation for decompose (Tree 3, Section 5) "
-                       "is not available yet")
+                       "texel needs its own normal: use --normals auto or on")
     progress = progress or _noop
+    normals = tangents = None
+    if use_frames:
+        normals, tangents = texel_frames(capture, progress)
     aniso = opts.grid == "anisotropic"
     grid = AnisoGrid() if aniso else IsoGrid()
     if aniso and opts.levels == "1d":
@@ -395,6 +416,7 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     n_rows = min(opts.n_rows, ANISO_ROWS) if aniso else opts.n_rows
     progress("matrix", 0.0, f"reading {capture.n_images} images")
     sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=n_rows, seed=opts.seed,
+                          mode="grid" if use_frames else "auto", normals=normals, tangents=tangents,
                           progress=lambda d, t: progress("matrix", d / t, f"image {d}/{t}"))
     Vf, Cf = _rows_for_fit(sub.V, sub.C, opts.color_on)
     scores = None
@@ -450,7 +472,7 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     for b, tb in zip(bases, levels["tabular"]):
         b.tabular = tb.tabular          # kept for reports and re-factoring
     tree = ShadeTree(weights=weights, bases=bases, level=opts.levels, mask=capture.mask.copy(),
-                     size_m=capture.size_m)
+                     size_m=capture.size_m, normals=normals, tangents=tangents)
     tree.errors = {"levels": errors, "sacls_rms": fit.rms, "terms_scores": scores,
                    "error_rows": int(full.V.shape[0])}
     tree.options = {**asdict(opts), "terms": K, "terms_requested": opts.terms,

@@ -14,7 +14,7 @@ import time
 from .errors import ISTError
 
 # Share of the whole run each stage takes, for one overall fraction.
-STAGES = (("matrix", 0.35), ("terms", 0.2), ("weights", 0.15), ("basis", 0.1),
+STAGES = (("normals", 0.0), ("matrix", 0.35), ("terms", 0.2), ("weights", 0.15), ("basis", 0.1),
           ("brdf", 0.15), ("errors", 0.05))
 
 
@@ -26,6 +26,8 @@ def add_arguments(p):
                    help="deepest level of the tree (default 1d: editable curves)")
     p.add_argument("--color-on", default="brdf", choices=("brdf", "weights"), dest="color_on")
     p.add_argument("--curves", default="rgb", choices=("rgb", "hsv"))
+    p.add_argument("--normals", default="auto", choices=("auto", "on", "off"),
+                   help="per-texel normal and tangent maps from a Ward fit (Tree 3); auto: when not planar")
     p.add_argument("--grid", default="isotropic", choices=("isotropic", "anisotropic"),
                    help="anisotropic: w_h on a 64x64 parabolic map; the tree then stops at the 2D level")
     p.add_argument("--lam", type=float, default=100.0, help="sparsity weight, units of var(V) (default 100)")
@@ -105,7 +107,7 @@ def run(args):
         raise ISTError(f"{out}: already exists; pass --force to replace it")
     opts = Options(terms=args.terms, levels=args.levels, color_on=args.color_on, curves=args.curves,
                    lam=args.lam, mu=args.mu, seed=args.seed, max_terms=args.max_terms,
-                   grid=args.grid).checked()
+                   grid=args.grid, normals=args.normals).checked()
     capture = load_capture(args.capture)
     old = {s: signal.signal(s, _cancel) for s in (signal.SIGINT, signal.SIGTERM)}
     rep = Reporter(args.progress)

@@ -26,7 +26,10 @@ def relight(tree, light, view, intensity=(1.0, 1.0, 1.0), use_tabular=False, pos
     wo, _ = directions(view, pos)
     I = np.asarray(intensity, dtype=np.float64)
     E = np.broadcast_to(I, (len(pos), 3)) if r is None else I[None, :] / (r * r)[:, None]
-    cos_i = np.maximum(wi[:, 2], 0.0)
+    # Tree 3: f_r was measured against each texel's own normal (geometry.observe), so the
+    # cosine is too; otherwise from the plane's +z (CAPTURE_FORMAT.md pixel model).
+    n = tree.normals.reshape(-1, 3) if tree.normals is not None else None
+    cos_i = np.maximum(wi[:, 2] if n is None else np.einsum("ij,ij->i", wi, n), 0.0)
     out = np.zeros((H * W, 3), dtype=np.float32)
     mask = tree.mask.reshape(-1) if tree.mask is not None else np.ones(H * W, bool)
     for a in range(0, H * W, BLOCK):

@@ -118,14 +118,14 @@ def test_sigterm_cancels_and_leaves_nothing(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["cap"]
 
 
-def test_non_planar_capture_is_refused_with_a_clear_message(tmp_path):
+def test_non_planar_capture_without_normals_is_refused(tmp_path):
     from capture_fixtures import listing, write_diligent
     folder = tmp_path / "ball"
     write_diligent(folder)
     before = listing(tmp_path)
-    p = _run("decompose", folder, "-o", tmp_path / "ball.ist")
+    p = _run("decompose", folder, "-o", tmp_path / "ball.ist", "--normals", "off")
     assert p.returncode == 2 and "Traceback" not in p.stderr
-    assert "not planar" in p.stderr and str(folder) in p.stderr
+    assert "not planar" in p.stderr and "--normals" in p.stderr and str(folder) in p.stderr
     assert listing(tmp_path) == before
 
 

@@ -92,3 +92,23 @@ def test_point_light_capture_uses_grid_mode_and_reports_errors(tmp_path):
     assert set(levels) == {"tabular", "2d", "1d"}
     for e in levels.values():
         assert e["on"].startswith("grid cells") and 0 < e["relative"] < 0.5
+
+
+def test_normals_on_an_embossed_capture(tmp_path, capsys):
+    """Tree 3, step 1 (Section 5): Ward-fit frames make the embossed card separable."""
+    from accuracy_tree import separation
+    from ist_addon.imageio import read_pixels
+    cap_dir = make_capture(tmp_path / "cap", preset="demo", size=(24, 24), n_images=200, normals=True, seed=3)
+    cap = load_capture(cap_dir)
+    truth = np.stack([read_pixels(f).rgb[..., 0] for f in sorted((cap_dir / "truth" / "masks").glob("*.exr"))])
+    with_n = decompose(cap, Options(terms=4, normals="on"))
+    without = decompose(cap, Options(terms=4, normals="off"))
+    n_true = read_pixels(cap_dir / "truth" / "normals.exr").rgb
+    err = np.degrees(np.arccos(np.clip(np.sum(with_n.normals * n_true, -1), -1, 1)))
+    s_with, s_without = separation(with_n.weights[..., 0], truth), separation(without.weights[..., 0], truth)
+    with capsys.disabled():
+        print(f"\n[normals] mean angular error {err.mean():.2f} deg; separation {s_with:.3f} with normals, "
+              f"{s_without:.3f} without")
+    assert err.mean() <= 3.0
+    assert s_with >= 0.9 and s_with > s_without
+    assert with_n.options["matrix_mode"] == "grid" and with_n.tangents is not None
