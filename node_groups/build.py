@@ -8,7 +8,8 @@ No shader node exposes a light direction, so the material is an Emission shaded 
 key light (a Sun): radiance = f_r * cos(theta_i) * E, the capture's pixel model. The
 sun's direction (its local +Z in world space) and E (Strength times Color) reach the
 material through drivers. cos(theta_i) uses the geometric normal (the capture measures
-it from the plane's +z); f_r is evaluated in the per-texel frame of the normal and
+it from the plane's +z), or the texel's own normal when the tree has a normal map
+(Tree 3: f_r was measured against it, see ist_addon/relight.py); f_r is evaluated in the per-texel frame of the normal and
 tangent maps, and is 0 when w_i or w_o is below that frame's horizon, as
 ist_addon/evaluate.eval_svbrdf.
 
@@ -463,7 +464,9 @@ def build_material(tree, name, image_dir=None, pack=False, light=None,
         g.feed(ws.inputs[f"rho{t}"], bg.outputs["rho"])
         g.feed(ws.inputs[f"T{t}"], texel_map(f"Weight {t}", tree.weights[t]))
     shade = g.node("ShaderNodeGroup", "Key light shading", node_tree=shade_group())
-    for k, v in (("f_r", ws.outputs["f_r"]), ("L", L), ("Ng", geo.outputs["True Normal"]),
+    # cos(theta_i) from the texel's own normal in Tree 3 (as ist_addon.relight), else the plane's.
+    Nc = N if tree.normals is not None else geo.outputs["True Normal"]
+    for k, v in (("f_r", ws.outputs["f_r"]), ("L", L), ("Ng", Nc),
                  ("E", E), ("wi_z", rus.outputs["wi_z"]), ("wo_z", rus.outputs["wo_z"])):
         g.feed(shade.inputs[k], v)
     em = g.node("ShaderNodeEmission")

@@ -84,7 +84,9 @@ def reference(tree, wi, E):
     H, W = tree.shape
     wi = np.broadcast_to(np.asarray(wi, float), (H * W, 3))
     wo = np.broadcast_to([0.0, 0.0, 1.0], (H * W, 3))
-    return (eval_svbrdf(tree, wi, wo) * E * wi[:, 2:3]).reshape(H, W, 3)
+    n = tree.normals.reshape(-1, 3) if tree.normals is not None else np.array([[0.0, 0.0, 1.0]])
+    cos_i = np.maximum(np.sum(wi * n, axis=1, keepdims=True), 0.0)
+    return (eval_svbrdf(tree, wi, wo) * E * cos_i).reshape(H, W, 3)
 
 
 def rel_rms(got, want):
