@@ -1,0 +1,470 @@
+"""A virtual gantry in Blender: render an ist-plan into a rectified ist-capture (issue 7, item 5).
+
+    python tools/virtual_gantry.py --plan plan.json --out CAPTURE_DIR
+        [--blend FILE --object NAME] [--size 64] [--samples 16] [--seed 0] [--force]
+
+The sample is a plane: by default a procedural one built here (0.1 m x 0.1 m, three
+Principled BSDF materials blended by two Mix Shader nodes whose factors are float mask
+images made with numpy: smooth seeded noise -> softmax weights w0, w1, w2), or the object
+--object of --blend (any material). The texel grid (W x H, W = --size) follows the
+object's local bounding box in the frame of CAPTURE_FORMAT.md: +x along columns, +y up,
++z the object's local +z; for Blender's default plane this is also its UV layout,
+texel (r, c) at UV ((c + 0.5)/W, 1 - (r + 0.5)/H).
+
+For each shot: a Sun (angle 0, Strength = irradiance) whose local +Z points toward
+shot["light"], and an orthographic camera 1 m from the plane centre along shot["view"],
+looking along -view, framed on the projected plane. Cycles CPU, denoising off, box filter
+0.01 px, no bounces, Standard view transform, black world, opaque film. The float render
+is rectified onto the texel grid: texel centres are projected with
+bpy_extras.object_utils.world_to_camera_view (exact for an orthographic camera: the map
+is affine, so three points fix it) and the render is sampled bilinearly there. A Cycles
+sun of Strength E on a surface without indirect light renders L = f_r E cos(theta_i),
+which is CAPTURE_FORMAT's pixel model, so no conversion is applied.
+
+Output (written to a hidden sibling folder, renamed into place at the end):
+CAPTURE_DIR/capture.json (ist-capture v1, rectified, linear, images/NNNN.exr float32 RGB)
+and, for the procedural sample, the ground truth CAPTURE_DIR/truth/masks/NN.exr (weight
+of material NN at each texel; they sum to 1) and CAPTURE_DIR/truth/materials.json.
+Prints a JSON summary.
+"""
+
+import argparse
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SIZE_M = 0.1
+# The procedural sample's materials (Principled BSDF inputs). Material k has weight mask k.
+MATERIALS = [
+    {"name": "terracotta", "Base Color": [0.80, 0.25, 0.10], "Roughness": 0.65,
+     "Metallic": 0.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+    {"name": "blue glaze", "Base Color": [0.15, 0.35, 0.75], "Roughness": 0.2,
+     "Metallic": 0.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+    {"name": "brass", "Base Color": [0.90, 0.75, 0.35], "Roughness": 0.35,
+     "Metallic": 1.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+]
+
+
+from ist_addon.errors import ISTError  # noqa: E402
+
+
+class VirtualGantryError(ISTError):
+    """The virtual gantry cannot run: the message says why."""
+
+
+# ---------------------------------------------------------------- numpy parts (no bpy)
+
+def texel_uv(W, H):
+    """(H, W) arrays u, v of texel centres: u = (c + 0.5)/W, v = 1 - (r + 0.5)/H."""
+    u = (np.arange(W) + 0.5) / W
+    v = 1.0 - (np.arange(H) + 0.5) / H
+    return np.meshgrid(u, v)
+
+
+def mask_weights(W, H, n=3, seed=0, modes=6, sharpness=4.0):
+    """(n, H, W) float32 softmax weights of n smooth seeded noise fields over the UV square.
+
+    Each field is a sum of `modes` random low-frequency cosines (1 to 3 cycles per side),
+    evaluated at texel centres, so the pattern does not depend on the resolution.
+    """
+    rng = np.random.default_rng(seed)
+    u, v = texel_uv(W, H)
+    fields = []
+    for _ in range(n):
+        f = np.zeros_like(u)
+        for _ in range(modes):
+            k = rng.uniform(1.0, 3.0) * 2 * math.pi
+            a = rng.uniform(0, 2 * math.pi)
+            f += rng.normal() * np.cos(k * (math.cos(a) * u + math.sin(a) * v)
+                                       + rng.uniform(0, 2 * math.pi))
+        fields.append(f / math.sqrt(modes))
+    z = sharpness * np.stack(fields)
+    z -= z.max(axis=0, keepdims=True)
+    e = np.exp(z)
+    return (e / e.sum(axis=0, keepdims=True)).astype(np.float32)
+
+
+def bilinear(img, px, py):
+    """Sample img (h, w, C) at continuous pixel coordinates (px right, py down; pixel
+    (i, j) centre at (i, j)), clamping at the border."""
+    h, w = img.shape[:2]
+    px = np.clip(px, 0.0, w - 1.0)
+    py = np.clip(py, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(px).astype(int), w - 2) if w > 1 else np.zeros(px.shape, int)
+    y0 = np.minimum(np.floor(py).astype(int), h - 2) if h > 1 else np.zeros(py.shape, int)
+    fx = (px - x0)[..., None]
+    fy = (py - y0)[..., None]
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return top * (1 - fy) + bot * fy
+
+
+def read_plan(path):
+    from ist_addon.acquire.plan import load_plan
+    plan = load_plan(path)
+    if len(plan.shots) == 0:
+        raise VirtualGantryError(f"{path}: the plan has no shots")
+    return plan
+
+
+# ---------------------------------------------------------------- Blender parts
+
+def reset_scene(samples):
+    import bpy
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    cy = scene.cycles
+    cy.device, cy.samples = "CPU", samples
+    cy.use_denoising, cy.use_adaptive_sampling = False, False
+    cy.max_bounces = 0
+    cy.pixel_filter_type, cy.filter_width = "BOX", 0.01
+    cy.seed = 0
+    scene.render.film_transparent = False
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+    vs = scene.view_settings
+    vs.view_transform, vs.look, vs.exposure, vs.gamma = "Standard", "None", 0.0, 1.0
+    st = scene.render.image_settings
+    st.file_format, st.color_depth, st.color_mode = "OPEN_EXR", "32", "RGB"
+    world = bpy.data.worlds.new("IST Gantry black world")
+    world.color = (0.0, 0.0, 0.0)
+    if world.node_tree is not None:         # Blender 5 worlds come with a grey Background
+        for node in world.node_tree.nodes:
+            if node.bl_idname == "ShaderNodeBackground":
+                node.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+                node.inputs["Strength"].default_value = 0.0
+    scene.world = world
+    for ob in scene.objects:                # the gantry's light is the only light
+        if ob.type == "LIGHT":
+            ob.hide_render = True
+    return scene
+
+
+def float_image(name, data):
+    """A float, Non-Color Blender image holding data (H, W) (row 0 = top), packed."""
+    import bpy
+    H, W = data.shape
+    img = bpy.data.images.new(name, W, H, alpha=False, float_buffer=True)
+    img.colorspace_settings.name = "Non-Color"
+    rgba = np.ones((H, W, 4), np.float32)
+    rgba[..., :3] = data[::-1, :, None]     # Blender stores rows bottom-up
+    img.pixels.foreach_set(rgba.ravel())
+    img.update()
+    img.pack()
+    return img
+
+
+def build_procedural(W, H, seed):
+    """The default sample: returns (plane object, truth dict with 'weights' and 'materials')."""
+    import bpy
+    w = mask_weights(W, H, n=len(MATERIALS), seed=seed)
+    fac1 = w[1] / np.maximum(w[0] + w[1], 1e-12)      # Mix(M0, M1, fac1)
+    fac2 = w[2]                                        # Mix(that, M2, fac2)
+    mesh = bpy.data.meshes.new("IST Sample")
+    s = SIZE_M / 2
+    mesh.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
+    uv = mesh.uv_layers.new(name="UVMap")
+    for loop, (a, b) in zip(mesh.loops, [(0, 0), (1, 0), (1, 1), (0, 1)]):
+        uv.data[loop.index].uv = (a, b)
+    mesh.update()
+    obj = bpy.data.objects.new("IST Sample", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+
+    mat = bpy.data.materials.new("IST Sample Material")
+    mat.use_nodes = True
+    nt = mat.node_tree
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    texco = nt.nodes.new("ShaderNodeTexCoord")
+    bsdfs = []
+    for k, m in enumerate(MATERIALS):
+        b = nt.nodes.new("ShaderNodeBsdfPrincipled")
+        b.label = m["name"]
+        b.inputs["Base Color"].default_value = (*m["Base Color"], 1.0)
+        for key in ("Roughness", "Metallic", "IOR", "Specular IOR Level"):
+            b.inputs[key].default_value = m[key]
+        bsdfs.append(b)
+    mixes = []
+    for j, fac in enumerate((fac1, fac2)):
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = float_image(f"IST Mask Fac {j + 1}", fac)
+        tex.interpolation, tex.extension = "Linear", "EXTEND"
+        nt.links.new(texco.outputs["UV"], tex.inputs["Vector"])
+        mix = nt.nodes.new("ShaderNodeMixShader")
+        nt.links.new(tex.outputs["Color"], mix.inputs["Fac"])
+        mixes.append(mix)
+    nt.links.new(bsdfs[0].outputs["BSDF"], mixes[0].inputs[1])
+    nt.links.new(bsdfs[1].outputs["BSDF"], mixes[0].inputs[2])
+    nt.links.new(mixes[0].outputs["Shader"], mixes[1].inputs[1])
+    nt.links.new(bsdfs[2].outputs["BSDF"], mixes[1].inputs[2])
+    nt.links.new(mixes[1].outputs["Shader"], out.inputs["Surface"])
+    mesh.materials.append(mat)
+    truth = {"weights": w, "materials": {
+        "format": "ist-virtual-truth", "version": 1, "shader": "Principled BSDF (Blender 5.0)",
+        "blend": "Mix Shader tree: Mix(Mix(M0, M1, w1/(w0+w1)), M2, w2); "
+                 "masks/NN.exr is w_NN on the texel grid (sum 1)",
+        "seed": seed, "materials": MATERIALS}}
+    return obj, truth
+
+
+def load_object(blend, name):
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(Path(blend).resolve()))
+    obj = bpy.data.objects.get(name)
+    if obj is None or obj.type != "MESH":
+        found = sorted(o.name for o in bpy.data.objects if o.type == "MESH")
+        raise VirtualGantryError(f"{blend}: no mesh object named {name!r} (meshes: {found})")
+    if obj.name not in bpy.context.scene.objects:
+        bpy.context.scene.collection.objects.link(obj)
+    return obj
+
+
+def sample_frame(obj):
+    """(centre, R, size (sx, sy), local bbox min/max) of the object's texel frame in world
+    coordinates; R's columns are the world directions of the sample frame's x, y, z."""
+    M = np.array(obj.matrix_world)
+    bb = np.array([tuple(c) for c in obj.bound_box])
+    lo, hi = bb.min(axis=0), bb.max(axis=0)
+    A = M[:3, :3]
+    sx = float(np.linalg.norm(A[:, 0]) * (hi[0] - lo[0]))
+    sy = float(np.linalg.norm(A[:, 1]) * (hi[1] - lo[1]))
+    if not (sx > 0 and sy > 0):
+        raise VirtualGantryError(f"object {obj.name!r} has no extent in its local x and y: not a plane")
+    R = A / np.linalg.norm(A, axis=0)
+    centre = M[:3, :3] @ ((lo + hi) / 2) + M[:3, 3]
+    return centre, R, (sx, sy), lo, hi
+
+
+def texel_world(obj, W, H):
+    """(H, W, 3) world positions of texel centres."""
+    M = np.array(obj.matrix_world)
+    bb = np.array([tuple(c) for c in obj.bound_box])
+    lo, hi = bb.min(axis=0), bb.max(axis=0)
+    u, v = texel_uv(W, H)
+    local = np.stack([lo[0] + u * (hi[0] - lo[0]), lo[1] + v * (hi[1] - lo[1]),
+                      np.full_like(u, (lo[2] + hi[2]) / 2)], -1)
+    return local @ M[:3, :3].T + M[:3, 3]
+
+
+def make_rig(scene):
+    import bpy
+    sun = bpy.data.lights.new("IST Gantry Sun", "SUN")
+    sun.angle = 0.0
+    sun_obj = bpy.data.objects.new("IST Gantry Sun", sun)
+    scene.collection.objects.link(sun_obj)
+    cam = bpy.data.cameras.new("IST Gantry Camera")
+    cam.type = "ORTHO"
+    cam.clip_start, cam.clip_end = 0.01, 10.0
+    cam.sensor_fit = "AUTO"
+    cam_obj = bpy.data.objects.new("IST Gantry Camera", cam)
+    scene.collection.objects.link(cam_obj)
+    scene.camera = cam_obj
+    return sun_obj, cam_obj
+
+
+def set_shot(scene, sun_obj, cam_obj, shot, frame, texel_pitch):
+    """Aim the sun and the camera for one shot; set the resolution and ortho scale."""
+    import bpy
+    from mathutils import Vector
+    centre, R, (sx, sy), _, _ = frame
+    wl = R @ np.asarray(shot.light, float)
+    wv = R @ np.asarray(shot.view, float)
+    wl, wv = wl / np.linalg.norm(wl), wv / np.linalg.norm(wv)
+    sun_obj.rotation_mode = "QUATERNION"
+    sun_obj.rotation_quaternion = Vector(wl).to_track_quat("Z", "Y")
+    I = np.asarray(shot.light_intensity, float)
+    peak = float(I.max())
+    sun_obj.data.energy = peak
+    sun_obj.data.color = tuple((I / peak).tolist()) if peak > 0 else (1.0, 1.0, 1.0)
+
+    cam_obj.rotation_mode = "QUATERNION"
+    cam_obj.rotation_quaternion = Vector(-wv).to_track_quat("-Z", "Y")
+    cam_obj.location = Vector(centre + wv * 1.0)
+    bpy.context.view_layer.update()
+    # Frame the projected plane: camera-local extents of its corners.
+    Mc = np.array(cam_obj.matrix_world)
+    corners = np.array([centre + R[:, 0] * a * sx / 2 + R[:, 1] * b * sy / 2
+                        for a in (-1, 1) for b in (-1, 1)])
+    loc = (corners - Mc[:3, 3]) @ Mc[:3, :3]
+    ex, ey = 2 * np.abs(loc[:, 0]).max(), 2 * np.abs(loc[:, 1]).max()
+    # Pixel pitch: 3 pixels per texel along the foreshortened direction, so an edge
+    # texel's centre (half a texel inside the plane) is >= 1.5 px > sqrt(2) px from the
+    # plane's outline and its 4 bilinear neighbours never see the background.
+    cos_o = max(float(np.dot(wv, R[:, 2])), 0.2)
+    pitch = texel_pitch * cos_o / 3.0
+    rx = int(math.ceil(ex / pitch)) + 4
+    ry = int(math.ceil(ey / pitch)) + 4
+    scene.render.resolution_x, scene.render.resolution_y = rx, ry
+    cam_obj.data.ortho_scale = pitch * max(rx, ry)
+    bpy.context.view_layer.update()
+    return wl, wv
+
+
+def camera_coords(scene, cam_obj, P):
+    """Normalized camera coordinates (x right, y up, [0, 1] over the frame) of world points
+    P (..., 3): the orthographic projection in float64 from the camera matrix, checked
+    against bpy_extras.object_utils.world_to_camera_view at the first and last point."""
+    from bpy_extras.object_utils import world_to_camera_view
+    from mathutils import Vector
+    cam = cam_obj.data
+    if cam.type != "ORTHO" or cam.shift_x or cam.shift_y:
+        raise VirtualGantryError("the gantry camera must be orthographic without shift")
+    rx, ry = scene.render.resolution_x, scene.render.resolution_y
+    big = max(rx, ry)
+    Minv = np.linalg.inv(np.array(cam_obj.matrix_world, dtype=np.float64))
+    flat = P.reshape(-1, 3)
+    loc = flat @ Minv[:3, :3].T + Minv[:3, 3]
+    uv = np.stack([loc[:, 0] / (cam.ortho_scale * rx / big) + 0.5,
+                   loc[:, 1] / (cam.ortho_scale * ry / big) + 0.5], -1)
+    for i in (0, len(flat) - 1):
+        direct = np.array(world_to_camera_view(scene, cam_obj, Vector(flat[i]))[:2])
+        if np.abs(direct - uv[i]).max() > 1e-4:
+            raise VirtualGantryError(f"camera projection disagrees with world_to_camera_view "
+                                     f"({direct.tolist()} vs {uv[i].tolist()})")
+    return uv.reshape(P.shape[:-1] + (2,))
+
+
+def render_float(scene, path):
+    import bpy
+    from ist_addon.imageio import read_pixels
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    return read_pixels(path).rgb
+
+
+def rectify(img, uv):
+    """Bilinear samples of a render img (h, w, 3; row 0 top) at normalized camera coords."""
+    h, w = img.shape[:2]
+    px = uv[..., 0] * w - 0.5
+    py = (1.0 - uv[..., 1]) * h - 0.5
+    if (px.min() < -0.5 or py.min() < -0.5 or px.max() > w - 0.5 or py.max() > h - 0.5):
+        raise VirtualGantryError("texel centres project outside the camera frame")
+    return bilinear(img, px, py).astype(np.float32)
+
+
+# ---------------------------------------------------------------- main
+
+def run(a):
+    from ist_addon.acquire.atomic import write_json_atomic
+    from ist_addon.imageio import write_exr
+
+    t0 = time.time()
+    plan = read_plan(a.plan)
+    out = Path(a.out).expanduser().absolute()
+    if out.exists() and not (out.is_dir() and not any(out.iterdir())) and not a.force:
+        raise VirtualGantryError(f"{out} exists and is not empty (use --force to replace it)")
+    if (a.blend is None) != (a.object is None):
+        raise VirtualGantryError("--blend and --object go together")
+    if a.size < 1:
+        raise VirtualGantryError(f"--size must be >= 1, got {a.size}")
+    if a.blend and not Path(a.blend).is_file():
+        raise VirtualGantryError(f"{a.blend}: no such .blend file")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    import bpy
+
+    if a.blend:
+        obj = load_object(a.blend, a.object)
+        truth = None
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        obj = None
+    scene = reset_scene(a.samples)
+    if obj is None:
+        obj, truth = build_procedural(a.size, a.size, a.seed)
+    frame = sample_frame(obj)
+    sx, sy = (round(float(x), 6) for x in frame[2])   # micrometres
+    W = a.size
+    H = max(1, int(round(a.size * sy / sx)))
+    if truth is not None and H != W:
+        raise AssertionError("procedural sample is square")
+    P = texel_world(obj, W, H)
+    sun_obj, cam_obj = make_rig(scene)
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)           # mkdtemp makes it 0700
+    try:
+        (tmp / "images").mkdir()
+        entries = []
+        render_dir = tmp / ".renders"
+        render_dir.mkdir()
+        for i, shot in enumerate(plan.shots):
+            set_shot(scene, sun_obj, cam_obj, shot, frame, min(sx / W, sy / H))
+            img = render_float(scene, render_dir / f"{i:04d}.exr")
+            uv = camera_coords(scene, cam_obj, P)
+            texels = rectify(img, uv)
+            rel = f"images/{i:04d}.exr"
+            write_exr(tmp / rel, texels)
+            entries.append({"file": rel,
+                            "light": {"direction": [float(x) for x in shot.light]},
+                            "light_intensity": [float(x) for x in shot.light_intensity],
+                            "view": {"direction": [float(x) for x in shot.view]},
+                            "exposure": 1.0})
+        shutil.rmtree(render_dir)
+        if truth is not None:
+            (tmp / "truth" / "masks").mkdir(parents=True)
+            for k, wk in enumerate(truth["weights"]):
+                write_exr(tmp / "truth" / "masks" / f"{k:02d}.exr", wk)
+            write_json_atomic(tmp / "truth" / "materials.json", truth["materials"])
+        manifest = {"format": "ist-capture", "version": 1,
+                    "name": f"virtual gantry: {a.object or 'procedural sample'}",
+                    "rectified": True, "size_m": [sx, sy], "color_space": "linear",
+                    "generator": {"tool": "tools/virtual_gantry.py", "plan": str(a.plan),
+                                  "blend": a.blend, "object": a.object, "seed": a.seed,
+                                  "samples": a.samples, "blender": bpy.app.version_string},
+                    "images": entries}
+        write_json_atomic(tmp / "capture.json", manifest)
+        old = None
+        if out.exists():
+            if any(out.iterdir()):
+                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old",
+                                            dir=out.parent))
+                os.rename(out, old / "x")
+            else:
+                out.rmdir()
+        os.rename(tmp, out)
+        if old is not None:
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {"capture": str(out / "capture.json"), "images": len(entries), "width": W,
+            "height": H, "size_m": [sx, sy], "truth": truth is not None,
+            "seconds": round(time.time() - t0, 2)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plan", required=True, help="ist-plan v1 JSON")
+    ap.add_argument("--out", required=True, help="capture folder to create")
+    ap.add_argument("--blend", help=".blend holding the sample plane")
+    ap.add_argument("--object", help="name of the plane object in --blend")
+    ap.add_argument("--size", type=int, default=64, help="texels along x (default 64)")
+    ap.add_argument("--samples", type=int, default=16, help="Cycles samples (default 16)")
+    ap.add_argument("--seed", type=int, default=0, help="procedural masks seed")
+    ap.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    a = ap.parse_args(argv)
+    try:
+        summary = run(a)
+    except ISTError as exc:
+        print(f"virtual_gantry: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
