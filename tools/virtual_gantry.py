@@ -123,29 +123,10 @@ def read_plan(path):
 
 def reset_scene(samples):
     import bpy
-    scene = bpy.context.scene
-    scene.render.engine = "CYCLES"
-    cy = scene.cycles
-    cy.device, cy.samples = "CPU", samples
-    cy.use_denoising, cy.use_adaptive_sampling = False, False
-    cy.max_bounces = 0
-    cy.pixel_filter_type, cy.filter_width = "BOX", 0.01
-    cy.seed = 0
-    scene.render.film_transparent = False
-    scene.render.resolution_percentage = 100
+    from node_groups.scene import linear_render_settings
+    scene = linear_render_settings(bpy.context.scene, samples)
     scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
-    vs = scene.view_settings
-    vs.view_transform, vs.look, vs.exposure, vs.gamma = "Standard", "None", 0.0, 1.0
-    st = scene.render.image_settings
-    st.file_format, st.color_depth, st.color_mode = "OPEN_EXR", "32", "RGB"
-    world = bpy.data.worlds.new("IST Gantry black world")
-    world.color = (0.0, 0.0, 0.0)
-    if world.node_tree is not None:         # Blender 5 worlds come with a grey Background
-        for node in world.node_tree.nodes:
-            if node.bl_idname == "ShaderNodeBackground":
-                node.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
-                node.inputs["Strength"].default_value = 0.0
-    scene.world = world
+    scene.render.image_settings.color_mode = "RGB"
     for ob in scene.objects:                # the gantry's light is the only light
         if ob.type == "LIGHT":
             ob.hide_render = True
