@@ -3,8 +3,8 @@
 Generates once (cached under build/bench_cache/, ignored by git) a synthetic capture
 with 4 materials (ist_addon.synth preset 'demo' at 256 x 256, 400 images), then runs
 `python -m ist_addon decompose CAPTURE -o OUT.ist` with the default options in a fresh
-child process, REPEATS times. Reports the median wall time, the stage times of the
-last run (from its JSON progress) and the child's peak RSS (ru_maxrss of the child).
+child process, REPEATS times. Reports the median wall time, each run's stage times
+(from its JSON progress) and the child's peak RSS (ru_maxrss of the child).
 Goals: at most 60 s on 2 cores, peak RSS at most 2 GB. The last line is
 `bench-decompose: seconds=<s> rss=<MiB>`.
 """
@@ -47,13 +47,15 @@ def run_once(out):
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         sys.exit(f"decompose failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    stages, last = {}, None
-    t_prev = None
+    # Seconds per stage: from each stage's first progress record to the next stage's.
+    firsts = {}
     for line in proc.stderr.splitlines():
         if line.startswith("{"):
             rec = json.loads(line)
-            stages.setdefault(rec["stage"], 0)
-            last = rec
+            firsts.setdefault(rec["stage"], rec["elapsed"])
+    names = list(firsts)
+    ends = [firsts[n] for n in names[1:]] + [wall]
+    stages = {n: e - firsts[n] for n, e in zip(names, ends)}
     return wall, proc.stdout, stages
 
 
@@ -63,9 +65,10 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="ist-bench-"))
     try:
         for r in range(REPEATS):
-            wall, summary, _ = run_once(tmp / "t.ist")
+            wall, summary, stages = run_once(tmp / "t.ist")
             walls.append(wall)
-            print(f"  run {r + 1}/{REPEATS}: {wall:.1f} s")
+            print(f"  run {r + 1}/{REPEATS}: {wall:.1f} s (" +
+                  ", ".join(f"{n} {t:.1f}" for n, t in stages.items()) + ")")
         rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
         print(summary.rstrip())
     finally:
