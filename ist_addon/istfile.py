@@ -3,7 +3,14 @@
 Layout:
     tree.json            schema version, structure, options, provenance, errors per level
     weights/00.exr ...   one weight map per term, capture texel grid, row 0 on top
-    mask.exr, normals.exr, tangents.exr   (when present)
+    mask.exr             1 = texel of the sample (when present)
+    normals.exr          Tree 3 (when present): unit normals, sample frame, xyz floats
+    normal_map.exr       the same normals as a tangent-space normal map for Blender's
+                         Normal Map node: 0.5 n + 0.5, OpenGL (+Y = green = +V, the top
+                         row), float32 (normal_map.py explains the tangent space)
+    tangents.exr         Tree 3 (when present): unit tangents, sample frame, xyz floats;
+                         the sample frame is the plane's tangent space, so this is also
+                         the tangent map in (T, B, N) coordinates
     maps/*.exr           2D-and-up leaves; an N-D table is stored as (n0, n1*...*nk) pixels
     curves/*.json        1D leaves: {"axis", "x", "values", "space"}
 
@@ -20,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ISTError
+from . import normal_map
 from .imageio import ImageReadError, read_pixels, write_exr
 from .tree import AXES, LEVELS, SPACES, Basis, Leaf, ShadeTree, Term
 
@@ -82,6 +90,10 @@ def _tree_json(folder, tree):
             extra[name] = f"{name}.exr"
         else:
             extra[name] = None
+    extra["normal_map"] = None
+    if tree.normals is not None:
+        write_exr(folder / "normal_map.exr", normal_map.encode(tree.normals))
+        extra["normal_map"] = "normal_map.exr"
     H, W = tree.shape
     return {"format": FORMAT, "schema_version": SCHEMA_VERSION, "level": tree.level,
             "n_terms": K, "texels": [int(H), int(W)],
@@ -196,6 +208,57 @@ def _load_leaf(folder, ref, where):
     raise TreeFileError(where, f"unknown leaf type {kind!r}")
 
 
+def _texel_map(folder, doc, name, H, W, chans):
+    rel = doc.get(name)
+    if not rel:
+        return None, None
+    if not isinstance(rel, str):
+        raise TreeFileError(folder / "tree.json", f"key {name!r} should be a file name or null")
+    a = _read_map(folder, rel, name)
+    if a.shape[:2] != (H, W) or a.shape[-1] < chans:
+        raise TreeFileError(folder / rel, f"{name} is {a.shape[1]}x{a.shape[0]}x{a.shape[-1]}, "
+                            f"expected {W}x{H}x{chans}")
+    return a[..., :chans], folder / rel
+
+
+def _unit(a, f, name):
+    dev = np.abs(np.linalg.norm(a.astype(np.float64), axis=-1) - 1.0)
+    bad = int(np.count_nonzero(dev > 1e-3))
+    if bad:
+        raise TreeFileError(f, f"{name}: {bad} texels are not unit vectors (length off by up to "
+                            f"{dev.max():.3g})")
+    return a
+
+
+def _frame_maps(folder, doc, H, W):
+    """mask, normals, tangents; normal_map.exr is checked against normals.exr, or stands
+    in for it when tree.json has "normals": null (a replaced, e.g. painted, map)."""
+    mask, _ = _texel_map(folder, doc, "mask", H, W, 1)
+    n, fn = _texel_map(folder, doc, "normals", H, W, 3)
+    t, ft = _texel_map(folder, doc, "tangents", H, W, 3)
+    c, fc = _texel_map(folder, doc, "normal_map", H, W, 3)
+    if n is not None:
+        _unit(n, fn, "normals")
+    if t is not None:
+        _unit(t, ft, "tangents")
+    if c is not None:
+        why = normal_map.problem(c)
+        if why:
+            raise TreeFileError(fc, f"normal_map: {why}")
+        decoded = normal_map.decode(c)
+        if n is None:
+            n = decoded
+        else:
+            deg = normal_map.disagreement_deg(n, decoded)
+            if deg > normal_map.AGREE_DEG:
+                raise TreeFileError(fc, f"normal_map disagrees with {fn.name} by up to {deg:.2f} "
+                                    "degrees; to use an edited normal map, set \"normals\": null "
+                                    "in tree.json (the normals are then decoded from it)")
+    if t is not None and n is None:
+        raise TreeFileError(ft, "tangents without normals (normals.exr or normal_map.exr)")
+    return {"mask": None if mask is None else mask[..., 0] > 0.5, "normals": n, "tangents": t}
+
+
 def load_tree(path):
     """Read and validate a `.ist` folder (or its tree.json) into a ShadeTree."""
     path = Path(path)
@@ -241,14 +304,7 @@ def load_tree(path):
         if not terms and tabular is None:
             raise TreeFileError(manifest, f"{where} has neither terms nor a tabular BRDF")
         bases.append(Basis(terms, tabular))
-    extra = {}
-    for name, chans in (("mask", 1), ("normals", 3), ("tangents", 3)):
-        rel = doc.get(name)
-        if rel:
-            a = _read_map(folder, rel, name)
-            if a.shape[:2] != (H, W) or a.shape[-1] < chans:
-                raise TreeFileError(folder / rel, f"{name} is {a.shape[1]}x{a.shape[0]}x{a.shape[-1]}, expected {W}x{H}x{chans}")
-            extra[name] = a[..., 0] > 0.5 if name == "mask" else a[..., :3]
+    extra = _frame_maps(folder, doc, H, W)
     return ShadeTree(weights=np.stack(weights), bases=bases, level=level,
                      size_m=tuple(doc["size_m"]) if doc.get("size_m") else None,
                      options=doc.get("options", {}), provenance=doc.get("provenance", {}),

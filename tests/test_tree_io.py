@@ -131,3 +131,63 @@ def test_leaf_interpolation_is_multilinear_and_periodic():
 def test_hsv_round_trip():
     rgb = np.random.default_rng(0).uniform(0, 2, (100, 3))
     np.testing.assert_allclose(hsv_to_rgb(rgb_to_hsv(rgb)), rgb, atol=1e-12)
+
+
+# ------------------------------------------------------------------ Tree 3 maps
+
+def _frames_tree(rng, H=6, W=5):
+    tree = make_tree(rng, H, W)
+    a = rng.uniform(0, np.pi, (H, W))
+    x = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], -1)
+    t = x - np.sum(x * tree.normals, -1, keepdims=True) * tree.normals
+    tree.tangents = (t / np.linalg.norm(t, axis=-1, keepdims=True)).astype(np.float32)
+    return tree
+
+
+def test_normal_map_is_written_beside_normals_and_read_back(tmp_path):
+    from ist_addon.imageio import read_pixels
+    tree = _frames_tree(np.random.default_rng(2))
+    p = save_tree(tree, tmp_path / "t.ist")
+    doc = json.loads((p / "tree.json").read_text())
+    assert doc["normal_map"] == "normal_map.exr" and doc["tangents"] == "tangents.exr"
+    c = read_pixels(p / "normal_map.exr").rgb
+    # OpenGL tangent space of the plane = the sample frame: c = 0.5 n + 0.5, row 0 on top.
+    np.testing.assert_allclose(c, 0.5 * tree.normals + 0.5, atol=1e-7)
+    back = load_tree(p)
+    np.testing.assert_allclose(back.normals, tree.normals, atol=1e-7)
+    np.testing.assert_allclose(back.tangents, tree.tangents, atol=1e-7)
+    # A replaced normal map alone ("normals": null) gives the core its normals.
+    doc["normals"] = None
+    (p / "tree.json").write_text(json.dumps(doc))
+    np.testing.assert_allclose(load_tree(p).normals, tree.normals, atol=1e-6)
+
+
+def test_tree_without_normals_has_no_normal_map(tmp_path):
+    tree = make_tree(np.random.default_rng(0))
+    tree.normals = None
+    p = save_tree(tree, tmp_path / "t.ist")
+    assert json.loads((p / "tree.json").read_text())["normal_map"] is None
+    assert not (p / "normal_map.exr").exists() and load_tree(p).normals is None
+
+
+def _spoil(p, name, fn):
+    from ist_addon.imageio import read_pixels, write_exr
+    a = read_pixels(p / name).rgb.copy()
+    write_exr(p / name, fn(a))
+
+
+@pytest.mark.parametrize("name, fn, message", [
+    ("normal_map.exr", lambda a: a[:-1], r"normal_map\.exr: normal_map is 5x5x3, expected 5x6x3"),
+    ("normal_map.exr", lambda a: np.where(np.arange(5)[None, :, None] == 2, np.inf, a),
+     r"normal_map\.exr: normal_map: 18 non-finite"),
+    ("normal_map.exr", lambda a: a * 0.8, r"normal_map\.exr: normal_map: \d+ texels do not encode a unit"),
+    ("normal_map.exr", lambda a: a + 1.0, r"outside \[0, 1\]"),
+    ("normal_map.exr", lambda a: a[:, :, [1, 0, 2]], r"normal_map disagrees with normals\.exr"),
+    ("normals.exr", lambda a: a * 1.5, r"normals\.exr: normals: 30 texels are not unit"),
+    ("tangents.exr", lambda a: a * 0.0, r"tangents\.exr: tangents: 30 texels are not unit"),
+])
+def test_bad_frame_maps_are_refused(tmp_path, name, fn, message):
+    p = save_tree(_frames_tree(np.random.default_rng(2)), tmp_path / "t.ist")
+    _spoil(p, name, fn)
+    with pytest.raises(ISTError, match=message):
+        load_tree(p)
