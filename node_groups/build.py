@@ -4,6 +4,13 @@
     rho_t = sum_l prod_leaves leaf(coords)      Tree 2: one "IST Basis t (<material>)" group
     (w_i, w_o) in the texel frame (n, t)        Tree 3: Normal Map nodes -> "IST Rusinkiewicz"
 
+Tree 3 (Section 5): the normal map is an Image Texture "IST Normal Map" (float,
+Non-Color, the .ist's normal_map.exr encoding 0.5 n + 0.5, OpenGL +Y) feeding a Normal
+Map node in tangent space; with build_plane's UVs the tangent space is the capture's
+sample frame (ist_addon/normal_map.py). That world normal drives both the half and
+difference angles and the key-light cosine, so painting or replacing the image edits
+the shading. The tangent map ("IST Tangent Map") goes through a Normal Map node too.
+
 No shader node exposes a light direction, so the material is an Emission shaded for one
 key light (a Sun): radiance = f_r * cos(theta_i) * E, the capture's pixel model. The
 sun's direction (its local +Z in world space) and E (Strength times Color) reach the
@@ -441,13 +448,16 @@ def build_material(tree, name, image_dir=None, pack=False, light=None,
                     label=f"{kind} map").outputs["Color"]
 
     def frame_vector(kind, data):
+        # Image Texture (Non-Color, 0.5 v + 0.5, OpenGL +Y) -> Normal Map (tangent space of
+        # the active UV map): the world-space vector. Paint or swap the image to edit it.
         nm = g.node("ShaderNodeNormalMap", f"{kind} (tangent space)", space="TANGENT")
+        nm.name = f"IST {kind} Node"
         g.feed(nm.inputs["Color"], texel_map(kind, tangent_space_rgb(data)))
         return nm.outputs["Normal"]
 
-    N = frame_vector("Normals", tree.normals) if tree.normals is not None else geo.outputs["Normal"]
+    N = frame_vector("Normal Map", tree.normals) if tree.normals is not None else geo.outputs["Normal"]
     if tree.tangents is not None:
-        T = frame_vector("Tangents", tree.tangents)
+        T = frame_vector("Tangent Map", tree.tangents)
     else:
         T = g.node("ShaderNodeTangent", "UV tangent", direction_type="UV_MAP").outputs["Tangent"]
 
