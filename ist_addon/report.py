@@ -2,8 +2,11 @@
 
 Figures: a contact sheet of the weight maps; the 1D curves; a lit sphere of each basis
 BRDF; the RMS at each level (as Fig. 19); and, when the capture is at hand, RMS against
-the number of terms for SACLS, PCA, NMF and k-means with re-projection (as Fig. 8), on
-the subsampled reflectance matrix of Section 4.4.2.
+the number of terms for SACLS, PCA, NMF and k-means with re-projection (as Fig. 8) and
+for the Ward baselines of Figs. 16-17 (report_ward.py: a Ward fit per texel, Ward fits
+clustered with k-means), all on the same entries of the subsampled reflectance matrix
+of Section 4.4.2 in f_r units; and the Section 5 normal refinement's iterations and
+error trace when tree.errors has them.
 """
 
 import html
@@ -24,6 +27,7 @@ def add_arguments(p):
     p.add_argument("--capture", help="capture for the terms comparison (default: the tree's own, if present)")
     p.add_argument("--max-terms", type=int, default=5, dest="max_terms")
     p.add_argument("--no-compare", action="store_true", help="skip the SACLS/PCA/NMF/k-means comparison")
+    p.add_argument("--no-ward", action="store_true", help="skip the Ward baselines (Figs. 16-17) in the comparison")
 
 
 def _plt():
@@ -122,44 +126,115 @@ def levels_plot(tree, path):
     return True
 
 
-def compare_terms(capture_path, max_terms, seed=0):
-    """RMS of SACLS, PCA, NMF and k-means re-projection against K on the subsampled V."""
+COMPARE_ROWS = 4096     # texels (matrix rows) every method is fitted and scored on
+
+RMS_CAPTION = ("RMS of f_r (1/sr), confidence-weighted, on the same entries for every curve: "
+               "{rows} texels x {cells} {what} x RGB of the subsampled reflectance matrix "
+               "(Section 4.4.2). SACLS, PCA, NMF and k-means fit the column-normalized matrix "
+               "and are scaled back.")
+WARD_CAPTION = (" The Ward fits (Ward + Lambert with a free frame per texel, Section 5; one "
+                "per texel: a line, as it does not depend on K) use every image of those "
+                "texels and are evaluated at the same cells{phi}; Ward + k-means clusters "
+                "them into K materials.")
+
+
+def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, ward=True):
+    """RMS against K of SACLS, PCA, NMF, k-means re-projection (Fig. 8) and of the Ward
+    baselines of Figs. 16-17 (report_ward), all on the same matrix entries.
+
+    With a Tree 3 tree's normals (and tangents) the matrix is built in those per-texel
+    frames on the isotropic grid, as decompose does; otherwise as decompose's default.
+    """
     from .capture import load_capture
-    from .decompose import Options, _rows_for_fit
+    from .decompose import Options
     from .factor import kmeans_reproject, nmf, pca, sacls
     from .matrix import subsample
+    from .report_ward import column_scale, matrix_rms, ward_curves
     cap = load_capture(capture_path)
-    sub, _ = subsample(cap, n_rows=1, seed=seed)
-    V, C = _rows_for_fit(sub.V, sub.C, "brdf")
-    rng = np.random.default_rng(seed)
-    if V.shape[0] > 16384:
-        rows = np.sort(rng.choice(V.shape[0], 16384, replace=False))
-        V, C = V[rows], C[rows]
+    sub, _ = subsample(cap, n_rows=1, seed=seed, mode="grid" if normals is not None else "auto",
+                       normals=normals, tangents=tangents)
+    rows = np.arange(sub.V.shape[0])
+    if len(rows) > COMPARE_ROWS:
+        rows = np.sort(np.random.default_rng(seed).choice(len(rows), COMPARE_ROWS, replace=False))
+    V, C = sub.V[rows].astype(np.float64), sub.C[rows]
+    d = column_scale(V, C)
+    Vn = (V / d).astype(np.float32)
     o = Options()
-    rms = lambda W, H: float(np.sqrt(np.mean(((W.astype(np.float64) @ H) - V) ** 2)))
-    out = {"K": list(range(1, max_terms + 1)), "sacls": [], "pca": [], "nmf": [], "kmeans": []}
+    rms = lambda f: matrix_rms((f.W.astype(np.float64) @ f.H) * d, V, C)
+    out = {"K": list(range(1, max_terms + 1)), "sacls": [], "pca": [], "nmf": [], "kmeans": [],
+           "rows": int(len(rows)), "cells": int(len(sub.cells)), "mode": sub.mode,
+           "units": "f_r (1/sr), confidence-weighted RMS"}
     for K in out["K"]:
-        f = sacls(V, K, o.lam, o.mu, C=C, seed=seed)
-        out["sacls"].append(rms(f.W, f.H))
-        for name, fn in (("pca", pca), ("nmf", nmf), ("kmeans", kmeans_reproject)):
-            f = fn(V, K) if name == "pca" else fn(V, K, seed=seed)
-            out[name].append(rms(f.W, f.H))
+        out["sacls"].append(rms(sacls(Vn, K, o.lam, o.mu, C=C, seed=seed)))
+        out["pca"].append(rms(pca(Vn, K)))
+        out["nmf"].append(rms(nmf(Vn, K, seed=seed)))
+        out["kmeans"].append(rms(kmeans_reproject(Vn, K, seed=seed)))
+    if ward:
+        out.update(ward_curves(cap, sub, rows, V, C, max_terms, seed, normals, tangents))
     return out
+
+
+def terms_caption(cmp):
+    grid = cmp["mode"] == "grid"
+    text = RMS_CAPTION.format(rows=cmp["rows"], cells=cmp["cells"],
+                              what="grid cells" if grid else "images")
+    if "ward_texel" in cmp:
+        text += WARD_CAPTION.format(phi=", averaged over 8 phi_h per cell" if grid else "")
+    return text
 
 
 def terms_plot(cmp, path):
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(4, 2.8))
+    fig, ax = plt.subplots(figsize=(4.4, 3.0))
     for name, style in (("sacls", "o-"), ("pca", "s--"), ("nmf", "^-."), ("kmeans", "x:")):
         ax.plot(cmp["K"], cmp[name], style, label=name.upper() if name != "kmeans" else "k-means")
-    ax.set_xlabel("number of terms K")
-    ax.set_ylabel("RMS (column-normalized V)")
-    ax.set_title("RMS against terms (Fig. 8)", fontsize=9)
+    if "ward_texel" in cmp:
+        ax.axhline(cmp["ward_texel"], color="k", lw=1, ls="--", label="Ward per texel")
+        ax.plot(cmp["K"], cmp["ward_kmeans"], "d-", color="#aa3377", label="Ward + k-means")
+    ax.set_xticks(cmp["K"])
+    ax.set_xlabel("number of terms K (clusters for Ward + k-means)")
+    ax.set_ylabel("RMS of f_r (1/sr)")
+    ax.set_title("RMS against terms (Figs. 8, 16-17)", fontsize=9)
     ax.legend(fontsize=7)
     _save(fig, path)
 
 
-def write_report(tree, out, capture=None, max_terms=5, compare=True):
+def normals_html(rec, path):
+    """tree.errors['normals'] (Section 5 alternation): iterations and the error trace."""
+    trace = [float(v) for v in rec.get("trace", []) if isinstance(v, (int, float))]
+    if len(trace) >= 2:
+        plt = _plt()
+        fig, ax = plt.subplots(figsize=(3.6, 2.4))
+        ax.plot(range(len(trace)), trace, "o-")
+        ax.set_xlabel("iteration (0 = Ward-fit frames)")
+        ax.set_ylabel("error")
+        ax.set_title("normal/tangent refinement (Section 5)", fontsize=9)
+        _save(fig, path)
+    rows = "".join(f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(rec[k], default=str))}</td></tr>"
+                   for k in ("iterations", "init", "kept", "refined", "tol", "error") if k in rec)
+    part = ("<h2>Normals and tangents (Section 5)</h2>"
+            f"<p>{html.escape(str(rec.get('iterations', '?')))} iterations after the "
+            f"{html.escape(str(rec.get('init', '?')))} initialization; error trace: "
+            f"{html.escape(' -> '.join(f'{v:.5g}' for v in trace))}</p>"
+            f"<table border=1>{rows}</table>")
+    return part + ('<img src="normals.png">' if len(trace) >= 2 else "")
+
+
+def _terms_table(cmp):
+    names = [n for n in ("sacls", "pca", "nmf", "kmeans", "ward_kmeans") if n in cmp]
+    head = "".join(f"<th>{n}</th>" for n in names)
+    if "ward_texel" in cmp:
+        head += "<th>ward_texel</th>"
+    body = ""
+    for i, K in enumerate(cmp["K"]):
+        cells = "".join(f"<td>{cmp[n][i]:.5g}</td>" for n in names)
+        if "ward_texel" in cmp:
+            cells += f"<td>{cmp['ward_texel']:.5g}</td>"
+        body += f"<tr><td>{K}</td>{cells}</tr>"
+    return f"<table border=1><tr><th>K</th>{head}</tr>{body}</table>"
+
+
+def write_report(tree, out, capture=None, max_terms=5, compare=True, ward=True):
     """Write the report folder atomically; returns the path of index.html."""
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -177,11 +252,17 @@ def write_report(tree, out, capture=None, max_terms=5, compare=True):
                            for k, v in tree.errors["levels"].items())
             parts.append('<h2>Error at each level</h2><img src="levels.png"><table border=1>'
                          f"<tr><th>level</th><th>RMS</th><th>relative</th></tr>{rows}</table>")
+        if isinstance((tree.errors or {}).get("normals"), dict):
+            parts.append(normals_html(tree.errors["normals"], tmp / "normals.png"))
         if compare and capture is not None:
-            cmp = compare_terms(capture, max_terms)
+            cmp = compare_terms(capture, max_terms, normals=tree.normals, tangents=tree.tangents,
+                                ward=ward)
             terms_plot(cmp, tmp / "terms.png")
             (tmp / "terms.json").write_text(json.dumps(cmp, indent=1))
-            parts.append('<h2>SACLS against PCA, NMF and k-means</h2><img src="terms.png">')
+            parts.append('<h2>SACLS against PCA, NMF, k-means, a Ward fit per texel and '
+                         'Ward + k-means (Figs. 8, 16-17)</h2>'
+                         f'<img src="terms.png"><p>{html.escape(terms_caption(cmp))}</p>'
+                         + _terms_table(cmp))
         opts = html.escape(json.dumps(tree.options, indent=1, default=str))
         prov = html.escape(json.dumps(tree.provenance, indent=1, default=str))
         parts.append(f"<h2>Options</h2><pre>{opts}</pre><h2>Provenance</h2><pre>{prov}</pre>")
@@ -206,6 +287,7 @@ def run(args):
     if capture and not Path(capture).exists():
         print(f"note: capture {capture} not found; skipping the terms comparison")
         capture = None
-    index = write_report(tree, out, capture, args.max_terms, compare=not args.no_compare)
+    index = write_report(tree, out, capture, args.max_terms, compare=not args.no_compare,
+                         ward=not getattr(args, "no_ward", False))
     print(f"wrote {index}")
     return 0
