@@ -10,7 +10,8 @@ cells x RGB; f_r in 1/sr), confidence-weighted,
 Factorizations (SACLS, PCA, NMF, k-means) fit the column-normalized V that decompose
 factors and are scaled back to 1/sr. The Ward models (normals/fit.fit_ward: Ward +
 Lambert with the frame free, Section 5; normals/baselines.ward_rms_kmeans) are fitted
-to every image of the same texels and evaluated at V's cells: in observations mode
+to every sample of every image of the same texels (no grazing samples dropped, as all
+are scored) and evaluated at V's cells: in observations mode
 cell k is image k (its own w_i, w_o); in grid mode a cell is (theta_h, theta_d, phi_d)
 in the matrix's frame at the texel, averaged over N_PHI_H values of phi_h (the cell
 pools every phi_h observed). Either way the prediction is Ward's I = pixel / E over the
