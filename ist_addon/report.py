@@ -131,7 +131,7 @@ COMPARE_ROWS = 4096     # texels (matrix rows) every method is fitted and scored
 RMS_CAPTION = ("RMS of f_r (1/sr), confidence-weighted, on the same entries for every curve: "
                "{rows} texels x {cells} {what} x RGB of the subsampled reflectance matrix "
                "(Section 4.4.2). SACLS, PCA, NMF and k-means fit the column-normalized matrix "
-               "and are scaled back.")
+               "and are scaled back; only SACLS weights its fit by the confidence.")
 WARD_CAPTION = (" The Ward fits (Ward + Lambert with a free frame per texel, Section 5; one "
                 "per texel: a line, as it does not depend on K) use every image of those "
                 "texels and are evaluated at the same cells{phi}; Ward + k-means clusters "
