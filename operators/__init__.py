@@ -1,18 +1,22 @@
 """Blender operators and panels. Thin: gather settings, run the core, build nodes.
 
     job.py         Job: the core in a subprocess, JSON progress (no bpy; tested alone)
-    props.py       Scene.ist_settings (decompose options), WindowManager.ist_job (progress)
+    props.py       Scene.ist_settings (decompose options), Scene.ist_capture (capture options),
+                   WindowManager.ist_job / ist_capture_job (progress)
     import_ops.py  import_scene.ist_capture, import_scene.ist, ist.cancel_job
-    panel.py       the "IST" sidebar tab (3D viewport, shader editor)
+    capture_ops.py ist.capture_refresh_ports, ist.capture_make_plan, ist.capture_start,
+                   ist.capture_cancel (the gantry run in a background process)
+    panel.py       the "IST" sidebar tab (3D viewport, shader editor) and its Capture section
     handlers.py    FileHandler for capture.json, File > Import entries, load_pre
 """
 
 import bpy
 
-from . import handlers, import_ops, panel, props
+from . import capture_ops, handlers, import_ops, panel, props
 
 # Registered in this order, unregistered in reverse.
-classes = props.classes + import_ops.classes + panel.classes + handlers.classes
+classes = (props.classes + import_ops.classes + capture_ops.classes + panel.classes
+           + handlers.classes)
 
 
 def register():

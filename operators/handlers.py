@@ -1,9 +1,10 @@
-"""Drop a capture.json on the 3D viewport; import menu entries; stop jobs on file load."""
+"""Drop a capture.json on the 3D viewport; import menu entries; stop jobs on file load
+(a capture is stopped with a feed hold and a soft reset; Start resumes it)."""
 
 import bpy
 from bpy.app.handlers import persistent
 
-from . import import_ops
+from . import capture_ops, import_ops
 
 
 class IST_FH_capture(bpy.types.FileHandler):
@@ -21,6 +22,7 @@ class IST_FH_capture(bpy.types.FileHandler):
 def _load_pre(*_args):
     # A job belongs to the file it was started in.
     import_ops.cancel_all(1.0)
+    capture_ops.stop_all()
 
 
 def register_handlers():
@@ -30,6 +32,7 @@ def register_handlers():
 
 def unregister_handlers():
     import_ops.cancel_all(1.0)
+    capture_ops.stop_all()
     if _load_pre in bpy.app.handlers.load_pre:
         bpy.app.handlers.load_pre.remove(_load_pre)
     bpy.types.TOPBAR_MT_file_import.remove(import_ops.menu_import)

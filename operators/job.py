@@ -1,4 +1,4 @@
-"""Background decomposition job: the core in a subprocess, progress as JSON lines.
+"""Background jobs: the core in a subprocess, progress as JSON lines on its stderr.
 
 Plain Python (no bpy), so it runs the same under a modal operator, a synchronous
 background-mode operator and tests without Blender:
@@ -6,8 +6,14 @@ background-mode operator and tests without Blender:
     job = Job(decompose_argv(sys.executable, capture, out, terms=2), cwd=ext_dir, env=env)
     job.start()
     while job.running:
-        for rec in job.poll(): ...      # {"stage", "fraction", "message", "objective"}
+        for rec in job.poll(): ...      # {"stage", "fraction", "message", ...}
     job.returncode, job.stderr_tail, job.error_message()
+
+The command lines: decompose_argv (records {"stage", "fraction", "message",
+"objective"}), capture_argv (a gantry capture run; records {"stage", "fraction",
+"done", "total", "shot", "message", "elapsed"}) and plan_argv (a capture plan, no
+records: it takes a second). A capture is stopped with request_stop() (SIGTERM, not
+waiting: the child holds and resets the gantry first) and kill_after(seconds).
 
 Reader threads drain stdout and stderr so the child never blocks on a full pipe;
 poll() only takes what they queued.
@@ -22,7 +28,7 @@ import subprocess
 import threading
 import time
 
-__all__ = ["Job", "decompose_argv", "child_env", "describe_exit"]
+__all__ = ["Job", "decompose_argv", "capture_argv", "plan_argv", "child_env", "describe_exit"]
 
 TAIL_LINES = 12
 
@@ -34,6 +40,45 @@ def decompose_argv(python, capture, out, terms=0, levels="1d", color_on="brdf", 
             "--terms", str(terms) if terms > 0 else "auto", "--levels", levels,
             "--color-on", color_on, "--curves", curves, "--lam", repr(float(lam)),
             "--mu", repr(float(mu)), "--seed", str(int(seed)), "--progress", "json"]
+
+
+def capture_argv(python, port, plan, out, trigger_cmd, incoming, baud=115200, axis_map=None,
+                 no_home=False, incoming_pattern="*", feed=0.0, timeout=10.0, move_timeout=120.0,
+                 home_timeout=120.0, image_timeout=30.0, trigger_timeout=30.0, stable=0.5,
+                 poll=0.1, name="", color_space="linear"):
+    """`python -m ist_addon capture ... --progress json`; feed 0 = G0 rapids, name '' = the
+    folder's name, axis_map None/'' = the core's default."""
+    argv = [python, "-m", "ist_addon", "capture", "--port", str(port), "--plan", os.fspath(plan),
+            "--out", os.fspath(out), "--trigger-cmd", str(trigger_cmd),
+            "--incoming", os.fspath(incoming), "--incoming-pattern", incoming_pattern or "*",
+            "--baud", str(int(baud)), "--timeout", repr(float(timeout)),
+            "--move-timeout", repr(float(move_timeout)), "--home-timeout", repr(float(home_timeout)),
+            "--image-timeout", repr(float(image_timeout)),
+            "--trigger-timeout", repr(float(trigger_timeout)), "--stable", repr(float(stable)),
+            "--poll", repr(float(poll)), "--color-space", color_space, "--progress", "json"]
+    if axis_map:
+        argv += ["--axis-map", str(axis_map)]
+    if no_home:
+        argv.append("--no-home")
+    if feed and feed > 0:
+        argv += ["--feed", repr(float(feed))]
+    if name:
+        argv += ["--name", str(name)]
+    return argv
+
+
+def plan_argv(python, views, lights, out, max_zenith=75.0, seed=0, dense_fraction=0.5, lobe=20.0,
+              min_separation=5.0, plot=None, force=False):
+    """`python -m ist_addon plan ...` (angles in degrees, as the command takes them)."""
+    argv = [python, "-m", "ist_addon", "plan", "--views", str(int(views)), "--lights", str(int(lights)),
+            "--out", os.fspath(out), "--max-zenith", repr(float(max_zenith)), "--seed", str(int(seed)),
+            "--dense-fraction", repr(float(dense_fraction)), "--lobe", repr(float(lobe)),
+            "--min-separation", repr(float(min_separation))]
+    if plot:
+        argv += ["--plot", os.fspath(plot)]
+    if force:
+        argv.append("--force")
+    return argv
 
 
 def child_env(paths, base=None):
@@ -66,10 +111,12 @@ def describe_exit(returncode):
 class Job:
     """One child process. start(), poll(), cancel(timeout), wait(), returncode, stderr_tail."""
 
-    def __init__(self, argv, cwd=None, env=None, tail_lines=TAIL_LINES):
+    def __init__(self, argv, cwd=None, env=None, tail_lines=TAIL_LINES, what="decomposition process"):
         self.argv, self.cwd, self.env = list(argv), cwd, env
+        self.what = what                      # names the process in error_message()
         self.proc = None
         self.cancelled = False
+        self.stop_requested_at = None
         self.last = None                      # last progress record
         self.stdout_lines = []
         self.fatal = None                     # "Fatal Python error: ..." (faulthandler)
@@ -136,6 +183,30 @@ class Job:
                 pass
         self._join(0.5)
         return self.returncode
+
+    def request_stop(self):
+        """SIGTERM without waiting (the child stops its hardware first); idempotent."""
+        if self.proc is None:
+            return
+        self.cancelled = True
+        if self.stop_requested_at is None:
+            self.stop_requested_at = time.monotonic()
+            if self.proc.poll() is None:
+                try:
+                    self.proc.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+
+    def kill_after(self, seconds):
+        """SIGKILL once `seconds` have passed since request_stop(); True if it killed."""
+        if (self.stop_requested_at is None or self.proc.poll() is not None
+                or time.monotonic() - self.stop_requested_at < seconds):
+            return False
+        try:
+            self.proc.kill()
+        except ProcessLookupError:
+            return False
+        return True
 
     def wait(self, timeout=None, on_progress=None, interval=0.1):
         """Block until the child ends; on_progress(record) for every record. Returns rc."""
@@ -204,6 +275,13 @@ class Job:
         """The last non-progress lines of stderr, newline-joined."""
         return "\n".join(self._tail)
 
+    def line_starting(self, prefix):
+        """The last non-progress stderr line starting with `prefix` (or None)."""
+        for line in reversed(self._tail):
+            if line.startswith(prefix):
+                return line
+        return None
+
     def error_message(self):
         """One line for the user: the core's `error:` line, or how the process ended."""
         for line in reversed(self._tail):
@@ -212,7 +290,7 @@ class Job:
         if self.cancelled:
             return "cancelled"
         tail = " | ".join(list(self._tail)[-4:])
-        what = f"decomposition process failed ({describe_exit(self.returncode)})"
+        what = f"{self.what} failed ({describe_exit(self.returncode)})"
         if self.fatal and self.fatal not in tail:
             tail = f"{self.fatal} | ... | {tail}"
         return f"{what}: {tail}" if tail else what

@@ -1,8 +1,12 @@
-"""The "IST" sidebar panel (3D viewport and shader editor): options, coverage, progress."""
+"""The "IST" sidebar panel (3D viewport and shader editor): options, coverage, progress,
+and its "Capture" section (port, plan, trigger and folders, Start/Cancel with progress)."""
+
+import os
+import textwrap
 
 import bpy
 
-from .props import DECOMPOSE_KEYS, SETTINGS_KEYS
+from .props import DECOMPOSE_KEYS, SETTINGS_KEYS, ports_found
 
 
 def _coverage(layout, path):
@@ -66,6 +70,163 @@ def draw_ist(layout, context):
     note.label(text='the key light ("IST Key Light") only.')
 
 
+# ------------------------------------------------------------------ capture section
+
+def wrap(text, width=52):
+    """Lines of at most `width` characters (a panel label does not wrap by itself)."""
+    return textwrap.wrap(str(text), width, break_long_words=True, break_on_hyphens=False) or [""]
+
+
+def _clock(seconds):
+    m, s = divmod(int(max(0.0, seconds)), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def capture_status(st):
+    """What the capture box shows for WindowManager.ist_capture_job: a list of
+    (text, icon, alert). Empty when no capture ran in this session."""
+    lines = []
+    if st.running:
+        total = st.total or "?"
+        lines.append((f"Shots: {st.done} / {total} done", "RENDER_ANIMATION", False))
+        if st.shot >= 0:
+            lines.append((f"Current shot: {st.shot + 1} ({st.stage})", "TIME", False))
+        elif st.stage:
+            lines.append((f"Stage: {st.stage}", "TIME", False))
+        lines += [(t, "NONE", False) for t in wrap(st.message)] if st.message else []
+        lines.append((f"Elapsed: {_clock(st.elapsed)}", "NONE", False))
+        if st.stopping:
+            lines.append(("Stopping: feed hold, soft reset ...", "CANCEL", True))
+    elif st.result == "DONE":
+        lines.append((f"Capture complete: {st.total} shots in {_clock(st.elapsed)}", "CHECKMARK", False))
+        lines += [(t, "NONE", False) for t in wrap(st.out_dir)]
+    elif st.result == "FAILED":
+        first = True
+        for t in wrap(st.error or "the capture failed"):
+            lines.append((t, "ERROR" if first else "NONE", True))
+            first = False
+        if st.done:
+            lines.append((f"{st.done} of {st.total} shots saved; Start resumes", "FILE_REFRESH", False))
+    elif st.result == "CANCELLED":
+        first = True
+        for t in wrap(st.message or "cancelled"):
+            lines.append((t, "CANCEL" if first else "NONE", False))
+            first = False
+    return lines
+
+
+def _labels(layout, lines):
+    col = layout.column(align=True)
+    for text, icon, alert in lines:
+        row = col.row()
+        row.alert = alert
+        row.label(text=text, icon=icon)
+
+
+def _abs(path):
+    if not path or (path.startswith("//") and not bpy.data.filepath):
+        return None
+    return os.path.abspath(bpy.path.abspath(path))
+
+
+def draw_capture(layout, context):
+    from . import capture_ops
+    cap = context.scene.ist_capture
+    st = context.window_manager.ist_capture_job
+    busy = st.running
+
+    box = layout.box()
+    box.enabled = not busy
+    box.label(text="Gantry", icon="OUTLINER_OB_EMPTY")
+    row = box.row(align=True)
+    row.enabled = not cap.port_override.strip()
+    row.prop(cap, "port", text="")
+    row.operator("ist.capture_refresh_ports", text="", icon="FILE_REFRESH")
+    if not ports_found() and not cap.port_override.strip():
+        _labels(box, [(t, "INFO" if i == 0 else "NONE", False) for i, t in
+                      enumerate(wrap("No serial port found: connect the gantry and press Refresh, "
+                                     "or type a device or pyserial URL below"))])
+    box.prop(cap, "port_override", text="Override")
+    col = box.column()
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(cap, "baud")
+    col.prop(cap, "axis_map", text="Axes")
+    col.prop(cap, "no_home")
+    col.prop(cap, "feed", text="Feed (0 = rapids)")
+
+    box = layout.box()
+    box.enabled = not busy
+    box.label(text="Plan", icon="LIGHT_SUN")
+    box.prop(cap, "plan_path", text="")
+    col = box.column(align=True)
+    col.use_property_split = True
+    col.use_property_decorate = False
+    for k in ("views", "lights", "max_zenith", "dense_fraction", "lobe", "min_separation",
+              "plan_seed", "plan_plot"):
+        col.prop(cap, k)
+    box.operator("ist.capture_make_plan", icon="FILE_NEW")
+    plan = _abs(cap.plan_path)
+    info = capture_ops.plan_summary(plan) if plan else None
+    if info is not None:
+        if info["ok"]:
+            box.label(text=f"{info['shots']} shots, {info['views']} views", icon="CHECKMARK")
+            png = capture_ops.plot_path(plan)
+            if os.path.isfile(png):
+                box.operator("wm.path_open", text="Coverage Plot", icon="IMAGE_DATA").filepath = png
+        else:
+            _labels(box, [(t, "ERROR" if i == 0 else "NONE", True) for i, t in enumerate(wrap(info["error"]))])
+
+    box = layout.box()
+    box.enabled = not busy
+    box.label(text="Camera and Folders", icon="OUTLINER_OB_CAMERA")
+    box.prop(cap, "trigger_cmd", text="Trigger")
+    box.prop(cap, "incoming_dir", text="Incoming")
+    box.prop(cap, "incoming_pattern", text="Pattern")
+    box.prop(cap, "out_dir", text="Capture")
+    box.prop(cap, "color_space", text="Color Space")
+    out = _abs(cap.out_dir)
+    fs = capture_ops.folder_summary(out) if out else None
+    if fs is not None and not busy:
+        if fs["ok"]:
+            text = (f"complete: {fs['shots']} shots" if fs["complete"] else
+                    f"{fs['done']} of {fs['shots']} shots saved: Start resumes")
+            box.label(text=text, icon="CHECKMARK" if fs["complete"] else "FILE_REFRESH")
+        else:
+            _labels(box, [(t, "ERROR" if i == 0 else "NONE", True) for i, t in enumerate(wrap(fs["error"]))])
+
+    box = layout.box()
+    box.enabled = not busy
+    box.prop(cap, "show_advanced", icon="TRIA_DOWN" if cap.show_advanced else "TRIA_RIGHT",
+             emboss=False)
+    if cap.show_advanced:
+        col = box.column(align=True)
+        col.use_property_split = True
+        col.use_property_decorate = False
+        for k in ("timeout", "move_timeout", "home_timeout", "image_timeout", "trigger_timeout",
+                  "stable", "poll"):
+            col.prop(cap, k)
+
+    if busy:
+        frac = st.done / st.total if st.total else 0.0
+        layout.progress(factor=frac, type="BAR", text=f"{st.done} / {st.total or '?'} shots")
+    _labels(layout, capture_status(st))
+    if busy:
+        row = layout.row()
+        row.enabled = not st.stopping
+        row.operator("ist.capture_cancel", text="Cancel", icon="CANCEL")
+        return
+    layout.operator("ist.capture_start", text="Start", icon="PLAY")
+    done_dir = st.out_dir if st.result == "DONE" else (out if fs and fs.get("ok") and fs["complete"] else "")
+    if done_dir:
+        s = context.scene.ist_settings
+        op = layout.operator("import_scene.ist_capture", text="Import Capture", icon="IMPORT")
+        op.filepath = done_dir
+        for k in SETTINGS_KEYS:
+            setattr(op, k, getattr(s, k))
+
+
 class IST_PT_view3d(bpy.types.Panel):
     bl_label = "Inverse Shade Tree"
     bl_idname = "IST_PT_view3d"
@@ -93,4 +254,30 @@ class IST_PT_shader(bpy.types.Panel):
         draw_ist(self.layout, context)
 
 
-classes = (IST_PT_view3d, IST_PT_shader)
+class IST_PT_capture_view3d(bpy.types.Panel):
+    bl_label = "Capture"
+    bl_idname = "IST_PT_capture_view3d"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "IST"
+    bl_parent_id = "IST_PT_view3d"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        draw_capture(self.layout, context)
+
+
+class IST_PT_capture_shader(bpy.types.Panel):
+    bl_label = "Capture"
+    bl_idname = "IST_PT_capture_shader"
+    bl_space_type = "NODE_EDITOR"
+    bl_region_type = "UI"
+    bl_category = "IST"
+    bl_parent_id = "IST_PT_shader"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        draw_capture(self.layout, context)
+
+
+classes = (IST_PT_view3d, IST_PT_shader, IST_PT_capture_view3d, IST_PT_capture_shader)

@@ -3,16 +3,26 @@
 `python -m ist_addon capture --port PORT --plan plan.json --out CAPTURE_DIR
 --trigger-cmd CMD --incoming DIR [--baud 115200 --axis-map ... --timeout S]`.
 PORT is a device path or a pyserial URL. Re-running the same command resumes.
+
+Progress: one line per saved shot on stdout (--progress text, the default), or JSON
+lines on stderr (--progress json) for the Blender panel's job runner:
+{"stage", "fraction", "done", "total", "shot", "message", "elapsed"}, stage one of
+start, connect, home, move, trigger, image, store, saved, done, cancelled.
+Ctrl+C and SIGTERM cancel: feed hold and soft reset, exit status 130, and the capture
+folder stays resumable. Errors go to stderr as one `error: ...` line (exit status 2).
 """
 
+import json
+import signal
 import sys
+import time
 from pathlib import Path
 
 from .axes import DEFAULT_MAP, AxisMap
 from .errors import AcquireError, GantryError
 from .grbl import GrblClient, GrblCommandError
 from .plan import load_plan
-from .run import CaptureFault, CaptureFolder, run_shots
+from .run import CaptureFault, CaptureFolder, CaptureInterrupted, run_shots
 from .trigger import Incoming, parse_trigger
 
 
@@ -49,9 +59,60 @@ def add_arguments(p):
     p.add_argument("--light-intensity", type=float, nargs=3, metavar=("R", "G", "B"),
                    help="override the plan's light_intensity for every shot")
     p.add_argument("--exposure", type=float, help="override the plan's exposure for every shot")
+    p.add_argument("--progress", choices=("text", "json"), default="text",
+                   help="text: a line per saved shot on stdout (default); json: JSON lines on "
+                        "stderr for the Blender panel")
+
+
+class Progress:
+    """Progress of a run: text lines on stdout, or JSON lines on stderr (Job.poll reads them)."""
+
+    def __init__(self, mode, total, stream=None):
+        self.mode, self.total = mode, total
+        self.stream = stream if stream is not None else sys.stderr
+        self.t0 = time.monotonic()
+        self.done = 0
+
+    def __call__(self, stage, shot=None, message="", done=None):
+        if done is not None:
+            self.done = done
+        if self.mode == "json":
+            rec = {"stage": stage, "fraction": round(self.done / max(1, self.total), 4),
+                   "done": self.done, "total": self.total, "shot": shot, "message": message,
+                   "elapsed": round(time.monotonic() - self.t0, 3)}
+            self.stream.write(json.dumps(rec) + "\n")
+            self.stream.flush()
+        elif stage == "saved":
+            print(message, flush=True)
+
+    def bind(self, folder):
+        """The callback run_shots takes, counting the folder's saved shots."""
+        return lambda stage, shot, message: self(stage, shot, message, len(folder.entries))
+
+
+def _terminate(signum, frame):
+    # SIGTERM (the Blender panel's Cancel) cancels like Ctrl+C; a second one is ignored
+    # so that the feed hold and the soft reset are not cut short.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
 
 
 def run(args):
+    try:
+        old = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:      # not the main thread (called in-process): no handler
+        old = None
+    try:
+        return _run(args)
+    except CaptureInterrupted as exc:
+        print(str(exc), file=sys.stderr)
+        return 130
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+
+
+def _run(args):
     plan = load_plan(args.plan)
     axis_map = AxisMap.parse(args.axis_map)
     axis_map.check_plan(plan)
@@ -62,6 +123,7 @@ def run(args):
         raise AcquireError(f"{args.incoming}: the incoming folder must not be inside --out")
     folder = CaptureFolder(args.out, plan, args.name, args.color_space, args.size_m,
                            args.light_intensity, args.exposure, axis_map).open()
+    rep = Progress(args.progress, len(plan))
     if folder.adopted:
         print(f"adopted {len(folder.adopted)} image(s) already in {folder.images} for shot(s) "
               f"{', '.join(map(str, folder.adopted))}")
@@ -69,16 +131,20 @@ def run(args):
         print(f"note: {p} is not an image of this plan; left alone", file=sys.stderr)
     todo = folder.remaining()
     if not todo:
+        rep("done", None, f"all {len(plan)} shots are done", len(folder.entries))
         print(f"{folder.manifest}: all {len(plan)} shots are done")
         return 0
-    print(f"{len(todo)} of {len(plan)} shots to do")
+    rep("start", None, f"{len(todo)} of {len(plan)} shots to do", len(folder.entries))
+    print(f"{len(todo)} of {len(plan)} shots to do", flush=True)
     gantry = GrblClient.open(args.port, args.baud, reply_timeout=args.timeout,
                              poll_interval=args.poll)
     try:
         trigger = parse_trigger(args.trigger_cmd, gantry, args.trigger_timeout)
         try:
+            rep("connect", None, f"{args.port}: soft reset, waiting for the controller")
             st = gantry.connect()
             if not args.no_home:
+                rep("home", None, f"{args.port}: homing ($H)")
                 try:
                     gantry.home(args.home_timeout)
                 except GrblCommandError as exc:
@@ -90,14 +156,21 @@ def run(args):
                                   "or run without --no-home")
             gantry.setup()
         except KeyboardInterrupt:
-            gantry.stop()
-            raise
+            stopped = gantry.stop()
+            raise CaptureInterrupted(
+                f"interrupted before the first shot. Gantry: {stopped}. {len(folder.entries)} "
+                f"of {len(plan)} shots are saved in {folder.manifest}; run the same command "
+                f"again to resume.") from None
         except GantryError as exc:
             raise CaptureFault(f"{args.port}: before the first shot: {exc}. Gantry: "
                                f"{gantry.stop()}") from None
         run_shots(folder, gantry, trigger, incoming, axis_map, args.feed, args.move_timeout,
-                  args.image_timeout, progress=print)
+                  args.image_timeout, progress=rep.bind(folder))
+    except CaptureInterrupted as exc:
+        rep("cancelled", None, str(exc), len(folder.entries))
+        raise
     finally:
         gantry.close()
+    rep("done", None, f"all {len(plan)} shots are done", len(folder.entries))
     print(f"{folder.manifest}: all {len(plan)} shots are done")
     return 0

@@ -223,34 +223,55 @@ def describe(shot):
     return (f"light az {la:.1f} el {le:.1f}, view az {va:.1f} el {ve:.1f} degrees")
 
 
+class CaptureInterrupted(KeyboardInterrupt):
+    """Ctrl+C or SIGTERM during a run, after the gantry was told to stop; the message
+    says where the run stopped, how the gantry was stopped and how to resume."""
+
+
 def run_shots(folder, gantry, trigger, incoming, axis_map, feed=None, move_timeout=120.0,
               image_timeout=30.0, progress=None):
-    """Shoot every remaining shot of `folder`; on a fault stop the gantry and raise CaptureFault."""
+    """Shoot every remaining shot of `folder`; on a fault stop the gantry and raise CaptureFault.
+
+    progress(stage, shot_index, message), if given, is called when a shot enters each
+    step ('move', 'trigger', 'image', 'store') and once it is recorded ('saved');
+    len(folder.entries) is the number of shots saved at that moment. On Ctrl+C (or the
+    SIGTERM the capture command turns into one) the gantry gets a feed hold and a soft
+    reset and CaptureInterrupted is raised.
+    """
     n = len(folder.plan)
+    report = progress or (lambda *a: None)
     for shot in folder.remaining():
         stage = "moving the gantry"
         try:
+            report("move", shot.index, f"shot {shot.index + 1}/{n}: moving ({describe(shot)})")
             gantry.move_to(axis_map.positions(shot), feed=feed, timeout=move_timeout)
             stage = "triggering the camera"
+            report("trigger", shot.index, f"shot {shot.index + 1}/{n}: triggering the camera")
             before = incoming.snapshot()
             trigger.fire(shot.index)
             stage = "waiting for the image"
+            report("image", shot.index, f"shot {shot.index + 1}/{n}: waiting for the image")
             src = incoming.wait_new(before, image_timeout)
             stage = "storing the image"
+            report("store", shot.index, f"shot {shot.index + 1}/{n}: storing {src.name}")
             dest = folder.images / (shot_name(shot.index) + src.suffix.lower())
             move_no_clobber(src, dest)
             stage = "updating capture.json"
             folder.record(shot, dest)
+            stage = None        # saved: an interrupt from here on loses nothing of this shot
+            report("saved", shot.index, f"shot {shot.index + 1}/{n}: {folder.entries[shot.index]['file']}")
         except KeyboardInterrupt:
-            gantry.stop()
-            raise
+            stopped = gantry.stop()
+            where = (f"after shot {shot.index} of {n} was saved" if stage is None else
+                     f"at shot {shot.index} of {n} ({describe(shot)}), while {stage}")
+            raise CaptureInterrupted(
+                f"interrupted {where}. Gantry: {stopped}. {len(folder.entries)} of {n} shots are saved in "
+                f"{folder.manifest}; run the same command again to resume.") from None
         except (GantryError, TriggerError, OSError) as exc:
             stopped = ("not stopped: the port is gone" if isinstance(exc, GantryDisconnected)
                        else gantry.stop())
             raise CaptureFault(
-                f"shot {shot.index} of {n} ({describe(shot)}), while {stage}: {exc}. "
+                f"shot {shot.index} of {n} ({describe(shot)}), while {stage or 'reporting progress'}: {exc}. "
                 f"Gantry: {stopped}. {len(folder.entries)} of {n} shots are saved in "
                 f"{folder.manifest}; run the same command again to resume.") from None
-        if progress:
-            progress(f"shot {shot.index + 1}/{n}: {folder.entries[shot.index]['file']}")
     return len(folder.entries)

@@ -1,0 +1,448 @@
+"""Capture operators: list serial ports, make a plan, run a capture on the gantry.
+
+The serial work never runs in Blender's interface thread: Start runs
+`python -m ist_addon capture ... --progress json` in a child process through the Job
+runner; a modal timer operator polls it (in background mode, `blender -b` or the bpy
+module, the operator waits for it instead). Cancel sends SIGTERM: the child gives the
+gantry a feed hold and a soft reset and leaves a capture folder that the same Start
+resumes; it is killed only if it has not ended STOP_GRACE seconds later.
+
+CaptureSession is the Blender side of one run (start, tick, request_stop, wait); it
+writes the window manager's ist_capture_job, which the panel draws.
+"""
+
+import importlib.util
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import bpy
+from bpy.props import BoolProperty
+
+from . import job as jobmod
+from .import_ops import _redraw, core_python_paths, extension_dir
+from .props import CAPTURE_KEYS, resolve_port, scan_ports
+
+# Sessions whose process may still run (the Cancel button, load_pre and unregister use it).
+CAPTURES = []
+# Seconds between Cancel (SIGTERM) and SIGKILL: the child's feed hold waits for the hold
+# (up to 2 s) and its soft reset for the banner (up to 2 s more).
+STOP_GRACE = 8.0
+PLAN_TIMEOUT = 120.0
+
+
+class CaptureSetupError(ValueError):
+    """A capture or plan option is missing or wrong; the message names the option."""
+
+
+def _path(value, what, must=None):
+    """Absolute path of a path property; refuses '' and '//' paths of an unsaved .blend."""
+    value = (value or "").strip()
+    if not value:
+        raise CaptureSetupError(f"{what}: not set")
+    if value.startswith("//") and not bpy.data.filepath:
+        raise CaptureSetupError(f"{what}: {value!r} is relative to the .blend file, which is not "
+                                f"saved yet; save it or choose an absolute path")
+    p = os.path.abspath(bpy.path.abspath(value)).rstrip(os.sep) or os.sep
+    if must == "file" and not os.path.isfile(p):
+        raise CaptureSetupError(f"{what}: {p} is not a file")
+    if must == "dir" and not os.path.isdir(p):
+        raise CaptureSetupError(f"{what}: the folder {p} does not exist")
+    return p
+
+
+def plot_path(plan_path):
+    return os.path.splitext(plan_path)[0] + "_coverage.png"
+
+
+def capture_options(cap):
+    """Checked options of a capture run from Scene.ist_capture (raises CaptureSetupError)."""
+    port = resolve_port(cap)
+    if port is None:
+        raise CaptureSetupError("Port: no serial port found or chosen; connect the gantry and press "
+                                "Refresh, or type a device or pyserial URL (e.g. socket://host:port) "
+                                "in Override")
+    opts = {"port": port,
+            "plan": _path(cap.plan_path, "Plan", "file"),
+            "incoming": _path(cap.incoming_dir, "Incoming", "dir"),
+            "out": _path(cap.out_dir, "Capture Folder"),
+            "trigger_cmd": cap.trigger_cmd.strip()}
+    if not opts["trigger_cmd"]:
+        raise CaptureSetupError("Trigger: not set; give 'gcode:BLOCKS' (e.g. gcode:M8;G4 P0.2;M9) "
+                                "or a shell command")
+    for k in CAPTURE_KEYS:
+        opts[k] = getattr(cap, k)
+    opts["axis_map"] = opts["axis_map"].strip()
+    return opts
+
+
+_FILE_CACHE = {}
+
+
+def _cached_json(path, digest):
+    """digest(obj) of a JSON file, cached per (path, mtime, size); None if unreadable."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    key = (path, st.st_mtime_ns, st.st_size)
+    if key not in _FILE_CACHE:
+        try:
+            with open(path, encoding="utf-8") as f:
+                out = digest(json.load(f))
+        except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:
+            out = {"ok": False, "error": f"{path}: cannot be read ({type(exc).__name__}: {exc})"}
+        _FILE_CACHE[key] = out
+    return _FILE_CACHE[key]
+
+
+def plan_summary(path):
+    """{'ok', 'shots', 'views'} of an ist-plan file (for the panel), None if absent."""
+    def digest(obj):
+        if not isinstance(obj, dict) or obj.get("format") != "ist-plan":
+            return {"ok": False, "error": f"{path}: not an ist-plan file"}
+        shots = obj["shots"]
+        views = {tuple(round(float(x), 6) for x in s["view"]) for s in shots}
+        return {"ok": True, "shots": len(shots), "views": len(views)}
+    return _cached_json(path, digest)
+
+
+def folder_summary(out_dir):
+    """{'ok', 'done', 'shots', 'complete'} of a started capture folder, None if it has none."""
+    def digest(obj):
+        acq = obj.get("acquire") if isinstance(obj, dict) else None
+        if not isinstance(acq, dict):
+            return {"ok": False, "error": f"{path}: not written by a capture run"}
+        return {"ok": True, "done": int(acq["done"]), "shots": int(acq["shots"]),
+                "complete": bool(acq["complete"])}
+    path = os.path.join(out_dir, "capture.json")
+    return _cached_json(path, digest)
+
+
+def core_env():
+    return jobmod.child_env(core_python_paths())
+
+
+# ------------------------------------------------------------------ session
+
+class CaptureSession:
+    """One capture run: start(), tick() until not 'RUNNING' (or wait()), request_stop()."""
+
+    def __init__(self, opts, wm=None):
+        self.opts = dict(opts)
+        self.wm = wm
+        self.job = None
+        self.records = 0
+        self.killed = False
+
+    @classmethod
+    def from_scene(cls, scene, wm=None):
+        return cls(capture_options(scene.ist_capture), wm)
+
+    def start(self):
+        o = self.opts
+        argv = jobmod.capture_argv(sys.executable, o["port"], o["plan"], o["out"], o["trigger_cmd"],
+                                   o["incoming"], **{k: o[k] for k in CAPTURE_KEYS})
+        self.job = jobmod.Job(argv, cwd=extension_dir(), env=core_env(), what="capture process")
+        self.job.start()
+        CAPTURES.append(self)
+        self._ui(running=True, stopping=False, stage="starting", message=f"opening {o['port']}",
+                 done=0, total=0, shot=-1, elapsed=0.0, result="", error="", out_dir=o["out"])
+        return self
+
+    def _ui(self, **kw):
+        st = getattr(self.wm, "ist_capture_job", None) if self.wm is not None else None
+        if st is None:
+            return
+        for k, v in kw.items():
+            setattr(st, k, v)
+
+    def _progress(self, rec):
+        self.records += 1
+        kw = {"stage": str(rec.get("stage", "")), "message": str(rec.get("message", ""))[:300]}
+        for k in ("done", "total"):
+            if isinstance(rec.get(k), int):
+                kw[k] = rec[k]
+        shot = rec.get("shot")
+        kw["shot"] = shot if isinstance(shot, int) else -1
+        self._ui(**kw)
+
+    def tick(self):
+        """Read progress; 'RUNNING', or 'DONE' / 'FAILED' / 'CANCELLED' once ended."""
+        for rec in self.job.poll():
+            self._progress(rec)
+        if self.job.started_at is not None:
+            self._ui(elapsed=time.monotonic() - self.job.started_at)
+        if self.job.running:
+            if self.job.kill_after(STOP_GRACE):
+                self.killed = True
+            return "RUNNING"
+        self.job.wait()                     # drain the reader threads
+        for rec in self.job.poll():
+            self._progress(rec)
+        if self.job.cancelled:
+            return self._ended("CANCELLED")
+        if self.job.returncode == 0 and self.job.last and self.job.last.get("stage") == "done":
+            return self._ended("DONE")
+        return self._ended("FAILED")
+
+    def _ended(self, state):
+        if self in CAPTURES:
+            CAPTURES.remove(self)
+            end = self.job.ended_at or time.monotonic()
+            self._ui(running=False, stopping=False, result=state, error=self.failure_text()
+                     if state == "FAILED" else "", elapsed=end - self.job.started_at)
+            if state == "CANCELLED":
+                self._ui(message=self.cancel_text())
+        return state
+
+    def wait(self, interval=0.05):
+        try:
+            state = self.tick()
+            while state == "RUNNING":
+                time.sleep(interval)
+                state = self.tick()
+        except BaseException:               # Ctrl+C in `blender -b`: stop the gantry first
+            self.stop()
+            raise
+        return state
+
+    def request_stop(self):
+        """Ask the child to stop (SIGTERM: feed hold, soft reset); returns at once."""
+        if self.job is not None and self.job.running:
+            self.job.request_stop()
+            self._ui(stopping=True, message="stopping: feed hold and soft reset ...")
+
+    def stop(self, timeout=STOP_GRACE):
+        """request_stop() and wait for the child (killing it after `timeout`)."""
+        self.request_stop()
+        deadline = time.monotonic() + timeout + 1.0
+        while self.job is not None and self.job.running and time.monotonic() < deadline:
+            self.job.kill_after(timeout)
+            time.sleep(0.02)
+        return self.tick() if self.job is not None else "CANCELLED"
+
+    def failure_text(self):
+        j = self.job
+        err = j.line_starting("error:")
+        if err:
+            return _in_panel_words(err[len("error:"):].strip())
+        where = f" during {j.last['stage']} ({j.last.get('message', '')})" if j.last else ""
+        lines = j.fatal_lines or j.stderr_tail.splitlines()[-4:]
+        tail = " | ".join(l if len(l) <= 160 else l[:157] + "..." for l in lines)
+        if j.returncode == 0:
+            return f"the capture process ended without finishing the plan{where}"
+        return (f"capture process {jobmod.describe_exit(j.returncode)}{where}"
+                + (f"; last stderr: {tail}" if tail else "; no stderr output"))
+
+    def cancel_text(self):
+        j = self.job
+        line = j.line_starting("interrupted")
+        if line:
+            return "cancelled " + _in_panel_words(line[len("interrupted"):].strip())
+        if self.killed or (j.returncode is not None and j.returncode < 0):
+            return (f"cancelled: the capture process did not stop within {STOP_GRACE:g} s and was "
+                    f"killed; the gantry may not have been reset. The capture folder "
+                    f"{self.opts['out']} can be resumed with Start")
+        return f"cancelled; the capture folder {self.opts['out']} can be resumed with Start"
+
+    def result_text(self, state):
+        st = getattr(self.wm, "ist_capture_job", None) if self.wm is not None else None
+        if state == "DONE":
+            n = st.total if st is not None else "all"
+            return f"capture complete: {n} shots in {self.opts['out']}"
+        if state == "CANCELLED":
+            return self.cancel_text()
+        return self.failure_text()
+
+
+def _in_panel_words(text):
+    # The core speaks to a terminal user; here the same command is the Start button.
+    return text.replace("run the same command again to resume", "press Start again to resume")
+
+
+def stop_all(timeout=STOP_GRACE):
+    for s in list(CAPTURES):
+        s.stop(timeout)
+
+
+# ------------------------------------------------------------------ operators
+
+class IST_OT_capture_refresh_ports(bpy.types.Operator):
+    """List the serial ports again (pyserial's serial.tools.list_ports)"""
+    bl_idname = "ist.capture_refresh_ports"
+    bl_label = "Refresh Ports"
+    bl_options = {"INTERNAL"}
+
+    def execute(self, context):
+        items = scan_ports()
+        found = [i for i in items if i[0] != "NONE"]
+        if found:
+            self.report({"INFO"}, f"{len(found)} serial port(s): " + ", ".join(i[0] for i in found))
+        else:
+            self.report({"WARNING"}, items[0][2])
+        for area in (context.screen.areas if context.screen else ()):
+            area.tag_redraw()
+        return {"FINISHED"}
+
+
+class IST_OT_capture_make_plan(bpy.types.Operator):
+    """Write a capture plan (light and view directions, densified around the mirror and
+    back-scatter lobes) to the Plan file, with its coverage plot"""
+    bl_idname = "ist.capture_make_plan"
+    bl_label = "Make Plan"
+    bl_options = {"REGISTER"}          # writes a file only: nothing to undo in the .blend
+
+    overwrite: BoolProperty(name="Overwrite", default=False, options={"SKIP_SAVE"},
+                            description="Replace an existing plan file")
+
+    def invoke(self, context, event):
+        try:
+            path = _path(context.scene.ist_capture.plan_path, "Plan")
+        except CaptureSetupError:
+            return self.execute(context)
+        if os.path.exists(path) and not self.overwrite:
+            self.overwrite = True
+            return context.window_manager.invoke_confirm(
+                self, event, title="Replace Plan", message=f"Replace {path}? A capture folder keeps "
+                "its own copy (plan.json) of the plan it was started with.", confirm_text="Replace")
+        return self.execute(context)
+
+    def execute(self, context):
+        cap = context.scene.ist_capture
+        try:
+            path = _path(cap.plan_path, "Plan")
+            if not os.path.isdir(os.path.dirname(path)):
+                raise CaptureSetupError(f"Plan: the folder {os.path.dirname(path)} does not exist")
+            if os.path.exists(path) and not self.overwrite:
+                raise CaptureSetupError(f"Plan: {path} already exists; confirm the replacement "
+                                        f"(Make Plan in the panel asks) or choose another file")
+        except CaptureSetupError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        plot = None
+        notes = []
+        if cap.plan_plot:
+            if importlib.util.find_spec("matplotlib") is None:
+                notes.append("coverage plot skipped: matplotlib is not installed in Blender's Python")
+            else:
+                plot = plot_path(path)
+        argv = jobmod.plan_argv(sys.executable, cap.views, cap.lights, path,
+                                max_zenith=round(math.degrees(cap.max_zenith), 6), seed=cap.plan_seed,
+                                dense_fraction=cap.dense_fraction, lobe=round(math.degrees(cap.lobe), 6),
+                                min_separation=round(math.degrees(cap.min_separation), 6), plot=plot,
+                                force=self.overwrite)
+        try:
+            proc = subprocess.run(argv, cwd=extension_dir(), env=core_env(), capture_output=True,
+                                  text=True, timeout=PLAN_TIMEOUT, stdin=subprocess.DEVNULL,
+                                  creationflags=getattr(subprocess, "CREATE_NO_WINDOW", 0))
+        except subprocess.TimeoutExpired:
+            self.report({"ERROR"}, f"Make Plan: the plan command took more than {PLAN_TIMEOUT:g} s")
+            return {"CANCELLED"}
+        except OSError as exc:
+            self.report({"ERROR"}, f"Make Plan: cannot run {sys.executable}: {exc}")
+            return {"CANCELLED"}
+        if proc.returncode != 0:
+            lines = [l for l in proc.stderr.splitlines() if l.strip()]
+            err = next((l[len("error:"):].strip() for l in reversed(lines) if l.startswith("error:")),
+                       None)
+            if err is None:
+                err = f"plan command failed ({jobmod.describe_exit(proc.returncode)}): " + \
+                      " | ".join(lines[-3:])
+            self.report({"ERROR"}, err)
+            return {"CANCELLED"}
+        for n in notes:
+            self.report({"WARNING"}, n)
+        self.report({"INFO"}, proc.stdout.strip().splitlines()[0] if proc.stdout.strip() else path)
+        _redraw(context)
+        return {"FINISHED"}
+
+
+class IST_OT_capture_start(bpy.types.Operator):
+    """Run the plan on the gantry in a background process (resumes a started capture folder)"""
+    bl_idname = "ist.capture_start"
+    bl_label = "Start Capture"
+    bl_options = {"REGISTER"}          # runs an external process: nothing to undo
+
+    _session = None
+    _timer = None
+
+    @classmethod
+    def poll(cls, context):
+        return not CAPTURES
+
+    def execute(self, context):
+        wm = context.window_manager
+        try:
+            self._session = CaptureSession.from_scene(context.scene, wm).start()
+        except (CaptureSetupError, OSError) as exc:
+            wm.ist_capture_job.result = "FAILED"
+            wm.ist_capture_job.error = str(exc)
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        if bpy.app.background or context.window is None:
+            return self._end(context, self._session.wait())
+        self._timer = wm.event_timer_add(0.2, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        s = self._session
+        state = s.tick()
+        if context.workspace is not None:
+            st = context.window_manager.ist_capture_job
+            context.workspace.status_text_set(
+                f"IST capture: {st.done}/{st.total} shots  {st.message}"[:200])
+        _redraw(context)
+        if state == "RUNNING":
+            return {"RUNNING_MODAL"}
+        return self._end(context, state)
+
+    def cancel(self, context):
+        # Blender ends the modal (file load, window closed): stop the gantry too.
+        if self._session is not None:
+            self._session.stop()
+        self._stop_ui(context)
+
+    def _stop_ui(self, context):
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+            if context.workspace is not None:
+                context.workspace.status_text_set(None)
+            _redraw(context)
+
+    def _end(self, context, state):
+        self._stop_ui(context)
+        text = self._session.result_text(state)
+        if state == "DONE":
+            self.report({"INFO"}, text)
+            return {"FINISHED"}
+        self.report({"WARNING"} if state == "CANCELLED" else {"ERROR"}, text)
+        return {"CANCELLED"}
+
+
+class IST_OT_capture_cancel(bpy.types.Operator):
+    """Stop the capture: feed hold and soft reset of the gantry; Start resumes it later"""
+    bl_idname = "ist.capture_cancel"
+    bl_label = "Cancel Capture"
+    bl_options = {"INTERNAL"}
+
+    @classmethod
+    def poll(cls, context):
+        return any(s.job is not None and not s.job.cancelled for s in CAPTURES)
+
+    def execute(self, context):
+        for s in list(CAPTURES):
+            s.request_stop()
+        self.report({"INFO"}, "stopping the capture (feed hold, soft reset)")
+        return {"FINISHED"}
+
+
+classes = (IST_OT_capture_refresh_ports, IST_OT_capture_make_plan, IST_OT_capture_start,
+           IST_OT_capture_cancel)

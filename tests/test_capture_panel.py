@@ -1,0 +1,555 @@
+"""The Capture section of the Blender panel, in real Blender (bpy 5.0.1), against the
+simulated GRBL gantry on real pseudo-terminals (tests/grbl_sim.py), no mocks.
+
+The simulators run in this (pytest) process; one fresh Python process with bpy
+registers the add-on from this checkout (a symlinked package, throwaway HOME and
+TMPDIR), sets Scene.ist_capture, and runs the operators in background mode, where
+ist.capture_start waits for the capture process synchronously. A cancel goes through
+a CaptureSession (the object the modal timer ticks) and the ist.capture_cancel
+operator. Results come back as JSON; each test checks one part.
+"""
+
+import importlib.util
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+
+from grbl_sim import GrblSim
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.blender
+TRIGGER = "gcode:M62 P0;G4 P0.02;M63 P0"
+
+_spec = importlib.util.spec_from_file_location("ist_operators_job_cap", ROOT / "operators" / "job.py")
+jobmod = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(jobmod)
+
+DRIVER = r"""
+import importlib, json, math, os, sys, time, traceback
+import bpy
+
+src, params_path, out = sys.argv[-3:]
+P = json.load(open(params_path))
+TRIGGER = P["trigger"]
+R = {}
+PKG = "inverse_shade_trees"
+OPS = ("capture_refresh_ports", "capture_make_plan", "capture_start", "capture_cancel")
+PANELS = ("IST_PT_capture_view3d", "IST_PT_capture_shader")
+
+
+def registered():
+    return {"ops": [o in dir(bpy.ops.ist) for o in OPS],
+            "panels": [hasattr(bpy.types, p) for p in PANELS],
+            "scene": hasattr(bpy.types.Scene, "ist_capture"),
+            "wm": hasattr(bpy.types.WindowManager, "ist_capture_job")}
+
+
+def run(name, fn):
+    try:
+        R[name] = fn()
+    except Exception:
+        R[name] = {"crash": traceback.format_exc()}
+
+
+def op(fn, **kw):
+    # (result, error text): an ERROR report makes bpy.ops raise RuntimeError in background mode
+    try:
+        return sorted(fn(**kw)), None
+    except RuntimeError as exc:
+        return None, str(exc)
+
+
+def job_state():
+    st = bpy.context.window_manager.ist_capture_job
+    return {k: getattr(st, k) for k in ("running", "stopping", "stage", "message", "done", "total",
+                                        "shot", "elapsed", "result", "error", "out_dir")}
+
+
+# ---- the add-on from this checkout, under its own package name
+link = os.path.join(P["work"], "addon", PKG)
+os.makedirs(os.path.dirname(link))
+os.symlink(src, link)
+sys.path.insert(0, os.path.dirname(link))
+addon = importlib.import_module(PKG)
+addon.register()
+R["registered"] = registered()
+R["heavy_on_enable"] = sorted(m for m in sys.modules if m.startswith(PKG + ".ist_addon"))
+capture_ops = importlib.import_module(PKG + ".operators.capture_ops")
+panel = importlib.import_module(PKG + ".operators.panel")
+props = importlib.import_module(PKG + ".operators.props")
+scene = bpy.context.scene
+cap = scene.ist_capture
+wm = bpy.context.window_manager
+
+
+def status():
+    return [list(l) for l in panel.capture_status(wm.ist_capture_job)]
+
+
+def ports():
+    from serial.tools import list_ports
+    listed = sorted(p.device for p in list_ports.comports())
+    items = [list(i[:3]) for i in props.port_items(cap, bpy.context)]
+    # what Blender itself resolves through the dynamic items callback
+    seen = [[bpy.types.UILayout.enum_item_name(cap, "port", i[0]),
+             bpy.types.UILayout.enum_item_description(cap, "port", i[0])] for i in items]
+    initial = cap.port
+    refresh = op(bpy.ops.ist.capture_refresh_ports)
+    resolved = props.resolve_port(cap)
+    cap.port_override = P["sims"]["full"]
+    overridden = props.resolve_port(cap)
+    cap.port_override = ""
+    if listed:
+        cap.port = listed[0]
+    return {"listed": listed, "items": items, "seen": seen, "initial": initial, "refresh": refresh, "resolved": resolved,
+            "resolved_after_pick": props.resolve_port(cap), "overridden": overridden,
+            "default_axis_map": cap.axis_map}
+
+
+def setup_errors():
+    # each one refused before any process starts, naming the option
+    out = {}
+    base = dict(port_override=P["sims"]["full"], plan_path=P["plan"], incoming_dir=P["incoming"]["full"],
+                out_dir=os.path.join(P["work"], "never"), trigger_cmd=TRIGGER)
+    cases = {"no_plan": dict(plan_path=os.path.join(P["work"], "missing.json")),
+             "no_incoming": dict(incoming_dir=os.path.join(P["work"], "nowhere")),
+             "no_out": dict(out_dir=""),
+             "no_trigger": dict(trigger_cmd="  "),
+             "relative_unsaved": dict(out_dir="//capture")}
+    if not props.ports_found():
+        cases["no_port"] = dict(port_override="")
+    for name, kw in cases.items():
+        for k, v in dict(base, **kw).items():
+            setattr(cap, k, v)
+        res, err = op(bpy.ops.ist.capture_start)
+        out[name] = {"result": res, "error": err, "active": len(capture_ops.CAPTURES),
+                     "state": job_state()}
+    out["never_exists"] = os.path.exists(os.path.join(P["work"], "never"))
+    return out
+
+
+def make_plan():
+    cap.plan_path = P["plan"]
+    cap.views, cap.lights, cap.plan_seed = 2, 3, 5
+    cap.max_zenith = math.radians(70.0)
+    cap.dense_fraction, cap.lobe, cap.min_separation = 0.4, math.radians(25.0), math.radians(6.0)
+    first = op(bpy.ops.ist.capture_make_plan)
+    again = op(bpy.ops.ist.capture_make_plan)          # exists: refused without overwrite
+    replaced = op(bpy.ops.ist.capture_make_plan, overwrite=True)
+    return {"first": first, "again": again, "replaced": replaced,
+            "summary": capture_ops.plan_summary(P["plan"]),
+            "plot": os.path.isfile(capture_ops.plot_path(P["plan"]))}
+
+
+def configure(name, trigger=TRIGGER, **kw):
+    cap.port_override = P["sims"][name]
+    cap.plan_path = P["plan"]
+    cap.incoming_dir = P["incoming"][name]
+    cap.out_dir = P["out"][name]
+    cap.trigger_cmd = trigger
+    cap.timeout, cap.move_timeout, cap.home_timeout = 1.0, 10.0, 5.0
+    cap.image_timeout, cap.stable, cap.poll = 5.0, 0.1, 0.01
+    for k, v in kw.items():
+        setattr(cap, k, v)
+
+
+def start():
+    t0 = time.monotonic()
+    res, err = op(bpy.ops.ist.capture_start)
+    return {"result": res, "error": err, "seconds": time.monotonic() - t0, "state": job_state(),
+            "status": status(), "active": len(capture_ops.CAPTURES),
+            "folder": capture_ops.folder_summary(bpy.path.abspath(cap.out_dir))}
+
+
+def full():
+    configure("full", trigger="shell:" + P["camera"])
+    return start()
+
+
+def fault(name, resume_on):
+    configure(name)
+    first = start()
+    cap.port_override = P["sims"][resume_on]
+    cap.incoming_dir = P["incoming"][resume_on]
+    return {"fault": first, "resume": start()}
+
+
+def cancel():
+    configure("cancel")
+    s = capture_ops.CaptureSession.from_scene(scene, wm).start()
+    t = time.monotonic() + 60
+    while s.tick() == "RUNNING" and wm.ist_capture_job.done < 2 and time.monotonic() < t:
+        time.sleep(0.01)
+    during = {"state": job_state(), "status": status(),
+              "poll": bpy.ops.ist.capture_cancel.poll(), "start_poll": bpy.ops.ist.capture_start.poll()}
+    t0 = time.monotonic()
+    res = op(bpy.ops.ist.capture_cancel)
+    stopping = job_state()
+    state = s.wait()
+    elapsed = time.monotonic() - t0
+    after = {"state": state, "seconds": elapsed, "rc": s.job.returncode, "ui": job_state(),
+             "status": status(), "active": len(capture_ops.CAPTURES),
+             "folder": capture_ops.folder_summary(P["out"]["cancel"]),
+             "poll_after": bpy.ops.ist.capture_cancel.poll()}
+    return {"during": during, "cancel": res, "stopping": stopping, "after": after, "resume": start()}
+
+
+def port_error():
+    configure("full", port_override="/nonexistent/tty-ist")
+    cap.out_dir = os.path.join(P["work"], "cap_noport")
+    return start()
+
+
+def draw_refs():
+    # No UILayout exists without a window, so the draw code cannot run here; instead every
+    # property, operator and icon it names is checked against what Blender registered.
+    import ast
+    tree = ast.parse(open(panel.__file__).read())
+    fn = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "draw_capture")
+    icon_names = set(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
+    props_used, ops_used, icons = set(), set(), set()
+
+    def consts(v):          # "X" or "X" if cond else "Y"
+        if isinstance(v, ast.Constant) and isinstance(v.value, str):
+            return {v.value}
+        if isinstance(v, ast.IfExp):
+            return consts(v.body) | consts(v.orelse)
+        return set()
+
+    for n in ast.walk(tree):
+        if isinstance(n, ast.keyword) and n.arg == "icon":
+            icons |= consts(n.value)
+        if isinstance(n, ast.Tuple) and len(n.elts) == 3 and isinstance(n.elts[1], ast.Constant) \
+                and isinstance(n.elts[1].value, str) and n.elts[1].value.isupper():
+            icons.add(n.elts[1].value)          # (text, icon, alert) of capture_status
+    for n in ast.walk(fn):
+        if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute):
+            a = n.args
+            if n.func.attr == "prop" and len(a) >= 2 and isinstance(a[0], ast.Name) and a[0].id == "cap":
+                props_used.add(a[1].value if isinstance(a[1], ast.Constant) else "<loop>")
+            if n.func.attr == "operator" and a and isinstance(a[0], ast.Constant):
+                ops_used.add(a[0].value)
+        if isinstance(n, ast.For) and isinstance(n.iter, ast.Tuple):
+            props_used |= {c.value for c in n.iter.elts}
+    props_used.discard("<loop>")
+    rna = cap.bl_rna.properties
+    def op_exists(i):
+        mod, name = i.split(".")
+        return name in dir(getattr(bpy.ops, mod))
+    return {"props": sorted(props_used), "missing_props": sorted(k for k in props_used if k not in rna),
+            "ops": sorted(ops_used), "missing_ops": sorted(o for o in ops_used if not op_exists(o)),
+            "icons": sorted(icons), "bad_icons": sorted(i for i in icons if i not in icon_names),
+            "all_props": sorted(k for k in rna.keys() if k not in ("rna_type", "name"))}
+
+
+run("draw_refs", draw_refs)
+run("ports", ports)
+run("plan", make_plan)
+run("setup_errors", setup_errors)
+run("full", full)
+run("alarm", lambda: fault("alarm", "alarm"))
+run("mute", lambda: fault("mute", "fresh"))
+run("cancel", cancel)
+run("port_error", port_error)
+addon.unregister()
+R["unregistered"] = registered()
+json.dump(R, open(out, "w"), indent=1)
+"""
+
+SHELL_CAMERA = """
+import os, sys, numpy as np
+sys.path.insert(0, {tests!r})
+from grbl_sim import write_exr
+shot = int(os.environ["IST_SHOT"])
+tmp = os.path.join({tmp!r}, os.environ["IST_SHOT_NAME"] + ".exr")
+write_exr(tmp, np.full((4, 4, 3), float(shot), np.float32))
+os.replace(tmp, os.path.join({incoming!r}, "DSC%05d.exr" % (100 + shot)))
+"""
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("capture_panel")
+    work = root / "work"
+    work.mkdir()
+    (root / "home").mkdir()
+    (root / "tmp").mkdir()
+    names = ("full", "alarm", "mute", "fresh", "cancel")
+    inc = {n: work / f"incoming_{n}" for n in names}
+    for d in inc.values():
+        d.mkdir()
+    inc["fresh"] = inc["mute"]            # the resume of the mute case: a new device, same camera
+    camera = work / "camera.py"
+    camera.write_text(SHELL_CAMERA.format(tests=str(ROOT / "tests"), tmp=str(root / "tmp"),
+                                          incoming=str(inc["full"])))
+    sims = {"full": GrblSim(inc["full"]), "alarm": GrblSim(inc["alarm"]), "mute": GrblSim(inc["mute"]),
+            "fresh": GrblSim(inc["mute"]), "cancel": GrblSim(inc["cancel"], speed=500.0)}
+    sims["alarm"].inject("alarm", r"^G90 G0", nth=3, code=1)
+    sims["mute"].inject("mute", r"^G90 G0", nth=2)
+    params = {"work": str(work), "plan": str(work / "plan.json"),
+              "sims": {n: s.port for n, s in sims.items()},
+              "incoming": {n: str(d) for n, d in inc.items()},
+              "out": {n: str(work / f"cap_{n}") for n in ("full", "alarm", "mute", "cancel")},
+              "camera": f"{sys.executable} {camera}", "trigger": TRIGGER}
+    (root / "params.json").write_text(json.dumps(params))
+    script = root / "driver.py"
+    script.write_text(DRIVER)
+    out = root / "result.json"
+    env = dict(os.environ, HOME=str(root / "home"), TMPDIR=str(root / "tmp"))
+    env.pop("PYTHONPATH", None)
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run([sys.executable, str(script), str(ROOT), str(root / "params.json"), str(out)],
+                              env=env, capture_output=True, text=True, timeout=240, cwd=root)
+    finally:
+        for s in sims.values():
+            s.close()
+    assert proc.returncode == 0 and out.is_file(), proc.stderr[-4000:]
+    R = json.loads(out.read_text())
+    R["_seconds"] = time.monotonic() - t0
+    R["_sims"] = sims
+    R["_params"] = params
+    R["_stderr"] = proc.stderr
+    return R
+
+
+def _ok(part):
+    assert "crash" not in part, part.get("crash")
+    return part
+
+
+def _pixels(path):
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        return inp.read_image(format="float")
+    finally:
+        inp.close()
+
+
+def _check_capture(out_dir, plan_path):
+    """Every shot exactly once, capture.json complete, and it loads with the core's reader."""
+    from ist_addon.acquire.plan import load_plan
+    from ist_addon.capture import load_capture
+    plan = load_plan(plan_path)
+    man = json.loads((Path(out_dir) / "capture.json").read_text())
+    shots = [e["shot"] for e in man["images"]]
+    assert shots == list(range(len(plan)))
+    assert sorted(p.name for p in (Path(out_dir) / "images").iterdir()) == \
+        sorted(Path(e["file"]).name for e in man["images"])
+    assert man["acquire"]["complete"] is True and man["acquire"]["plan_sha256"] == plan.sha256
+    cap = load_capture(out_dir)
+    assert cap.n_images == len(plan) and cap.layout == "ist-capture"
+    return man
+
+
+# ------------------------------------------------------------------ without Blender
+
+def test_capture_argv_and_plan_argv_are_accepted_by_the_core_parsers():
+    from ist_addon.cli import build_parser
+    argv = jobmod.capture_argv("py", "socket://gantry:23", "/p/plan.json", "/o/cap", "gcode:M8;G4 P0.2;M9",
+                               "/in", baud=250000, axis_map="light_az=X*2+1,light_el=Y", no_home=True,
+                               incoming_pattern="*.cr3", feed=1500.0, timeout=2.5, move_timeout=60.0,
+                               home_timeout=30.0, image_timeout=12.0, trigger_timeout=7.0, stable=0.25,
+                               poll=0.05, name="tile", color_space="srgb")
+    assert argv[:4] == ["py", "-m", "ist_addon", "capture"]
+    a = build_parser("capture").parse_args(argv[3:])
+    assert (a.port, str(a.plan), str(a.out), a.trigger_cmd, str(a.incoming), a.incoming_pattern, a.baud,
+            a.axis_map, a.no_home, a.feed, a.timeout, a.move_timeout, a.home_timeout, a.image_timeout,
+            a.trigger_timeout, a.stable, a.poll, a.name, a.color_space, a.progress) == \
+        ("socket://gantry:23", "/p/plan.json", "/o/cap", "gcode:M8;G4 P0.2;M9", "/in", "*.cr3", 250000,
+         "light_az=X*2+1,light_el=Y", True, 1500.0, 2.5, 60.0, 30.0, 12.0, 7.0, 0.25, 0.05, "tile",
+         "srgb", "json")
+    d = build_parser("capture").parse_args(jobmod.capture_argv("py", "p", "a", "b", "t", "c")[3:])
+    assert d.feed is None and d.name is None and not d.no_home and d.axis_map == \
+        build_parser("capture").parse_args(["capture", "--port", "p", "--plan", "a", "--out", "b",
+                                            "--trigger-cmd", "t", "--incoming", "c"]).axis_map
+    p = build_parser("plan").parse_args(jobmod.plan_argv("py", 4, 9, "/p.json", max_zenith=60.0, seed=3,
+                                                         dense_fraction=0.25, lobe=15.0, min_separation=4.0,
+                                                         plot="/p.png", force=True)[3:])
+    assert (p.views, p.lights, str(p.out), p.max_zenith, p.seed, p.dense_fraction, p.lobe,
+            p.min_separation, str(p.plot), p.force) == (4, 9, "/p.json", 60.0, 3, 0.25, 15.0, 4.0, "/p.png", True)
+
+
+def test_capture_cli_progress_json_lines_are_read_by_the_job_runner(tmp_path):
+    """The core's --progress json through operators/job.py, shot by shot, on a pty gantry."""
+    from ist_addon.acquire.plan import make_plan
+    (tmp_path / "plan.json").write_text(json.dumps(make_plan(1, 3, max_zenith_deg=60, seed=2)))
+    (tmp_path / "in").mkdir()
+    with GrblSim(tmp_path / "in") as sim:
+        argv = jobmod.capture_argv(sys.executable, sim.port, tmp_path / "plan.json", tmp_path / "cap",
+                                   TRIGGER, tmp_path / "in", timeout=1.0, stable=0.1, poll=0.01)
+        job = jobmod.Job(argv, cwd=ROOT, env=jobmod.child_env([ROOT]), what="capture process").start()
+        recs = []
+        assert job.wait(timeout=60, on_progress=recs.append) == 0, job.stderr_tail
+    stages = [r["stage"] for r in recs]
+    assert stages[:3] == ["start", "connect", "home"] and stages[-1] == "done"
+    assert stages[3:-1] == ["move", "trigger", "image", "store", "saved"] * 3
+    saved = [r for r in recs if r["stage"] == "saved"]
+    assert [(r["done"], r["total"], r["shot"]) for r in saved] == [(1, 3, 0), (2, 3, 1), (3, 3, 2)]
+    assert [r["fraction"] for r in saved] == [0.3333, 0.6667, 1.0]
+    assert all(r["elapsed"] >= 0 for r in recs) and job.stderr_tail == ""
+
+
+# ------------------------------------------------------------------ in Blender
+
+def test_registers_everything_without_importing_the_core_and_unregisters(run):
+    assert run["registered"] == {"ops": [True] * 4, "panels": [True, True], "scene": True, "wm": True}
+    assert run["heavy_on_enable"] == []
+    assert run["unregistered"] == {"ops": [False] * 4, "panels": [False, False], "scene": False,
+                                   "wm": False}
+    assert "Traceback" not in run["_stderr"], run["_stderr"][-3000:]
+
+
+def test_panel_draw_names_only_registered_properties_operators_and_icons(run):
+    d = _ok(run["draw_refs"])
+    assert d["missing_props"] == [] and d["missing_ops"] == [] and d["bad_icons"] == []
+    assert set(d["props"]) == set(d["all_props"])             # every option is on the panel
+    assert {"ist.capture_start", "ist.capture_cancel", "ist.capture_make_plan",
+            "ist.capture_refresh_ports", "import_scene.ist_capture"} <= set(d["ops"])
+    assert {"ERROR", "CANCEL", "CHECKMARK", "FILE_REFRESH", "PLAY"} <= set(d["icons"])
+
+
+def test_port_enum_lists_what_comports_returns_and_the_override_wins(run):
+    from ist_addon.acquire.axes import DEFAULT_MAP
+    p = _ok(run["ports"])
+    assert p["default_axis_map"] == DEFAULT_MAP
+    assert p["seen"] == [i[1:] for i in p["items"]]
+    if p["listed"]:
+        assert [i[0] for i in p["items"]] == p["listed"]
+        assert all(i[1].startswith(i[0]) for i in p["items"])
+        assert p["initial"] == p["listed"][0] == p["resolved"]      # a new scene picks the first
+        assert p["refresh"][0] == ["FINISHED"]
+        assert p["resolved_after_pick"] == p["listed"][0]
+    else:                               # a machine without serial ports: one explanatory item
+        assert [i[0] for i in p["items"]] == ["NONE"] and p["items"][0][1] == "No serial port found"
+        assert "press Refresh" in p["items"][0][2] and "socket://" in p["items"][0][2]
+        assert p["resolved"] is None and p["refresh"][0] == ["FINISHED"]
+    assert p["overridden"] == run["_params"]["sims"]["full"]
+
+
+def test_make_plan_writes_the_plan_of_the_panel_options_and_its_plot(run):
+    from ist_addon.acquire.plan import make_plan
+    p = _ok(run["plan"])
+    assert p["first"] == [["FINISHED"], None]
+    assert p["again"][0] is None and "already exists" in p["again"][1] and "Traceback" not in p["again"][1]
+    assert p["replaced"] == [["FINISHED"], None]
+    assert p["summary"] == {"ok": True, "shots": 6, "views": 2}
+    assert p["plot"]
+    want = make_plan(2, 3, max_zenith_deg=70.0, seed=5, dense_fraction=0.4, lobe_deg=25.0,
+                     min_separation_deg=6.0)
+    got = json.loads(Path(run["_params"]["plan"]).read_text())
+    assert got["shots"] == want["shots"]
+
+
+def test_setup_errors_name_the_option_and_start_no_process(run):
+    e = _ok(run["setup_errors"])
+    expect = {"no_plan": ("Plan:", "missing.json", "is not a file"),
+              "no_incoming": ("Incoming:", "nowhere", "does not exist"),
+              "no_out": ("Capture Folder: not set",),
+              "no_trigger": ("Trigger: not set",),
+              "relative_unsaved": ("Capture Folder:", "not saved yet"),
+              "no_port": ("Port:", "press Refresh", "socket://")}
+    for name, case in e.items():
+        if name == "never_exists":
+            continue
+        assert case["result"] is None and case["active"] == 0, (name, case)
+        for bit in expect[name]:
+            assert bit in case["error"], (name, case["error"])
+        assert case["state"]["result"] == "FAILED" and case["state"]["error"] in case["error"]
+        assert not case["state"]["running"]
+    assert not e["never_exists"]
+
+
+def test_start_in_background_mode_makes_a_complete_capture_with_a_shell_trigger(run):
+    f = _ok(run["full"])
+    assert f["result"] == ["FINISHED"], f
+    st = f["state"]
+    assert (st["result"], st["done"], st["total"], st["running"], st["error"]) == ("DONE", 6, 6, False, "")
+    assert st["stage"] == "done" and st["elapsed"] > 0
+    assert f["status"][0][0].startswith("Capture complete: 6 shots")
+    assert f["folder"] == {"ok": True, "done": 6, "shots": 6, "complete": True}
+    man = _check_capture(run["_params"]["out"]["full"], run["_params"]["plan"])
+    for e in man["images"]:            # the shell camera wrote the shot index into its photo
+        assert _pixels(Path(run["_params"]["out"]["full"]) / e["file"])[0, 0, 0] == e["shot"]
+    sim = run["_sims"]["full"]
+    assert sim.fired == [] and sum(l.startswith("G90 G0") for l in sim.lines) == 6
+    assert os.listdir(run["_params"]["incoming"]["full"]) == []
+
+
+def test_alarm_is_reported_without_traceback_and_start_resumes(run):
+    a = _ok(run["alarm"])
+    f = a["fault"]
+    assert f["result"] is None and "Traceback" not in f["error"]
+    for bit in ("shot 2 of 6", "while moving the gantry", "ALARM:1", "hard limit",
+                "feed hold sent", "2 of 6 shots are saved", "press Start again to resume"):
+        assert bit in f["error"], f["error"]
+    assert f["state"]["result"] == "FAILED" and f["state"]["error"] in f["error"]
+    assert f["state"]["done"] == 2 and not f["state"]["running"] and f["active"] == 0
+    assert f["status"][0][2] is True and f["status"][0][1] == "ERROR"          # alert in the panel
+    assert f["status"][-1][0] == "2 of 6 shots saved; Start resumes"
+    assert f["folder"] == {"ok": True, "done": 2, "shots": 6, "complete": False}
+    r = a["resume"]
+    assert r["result"] == ["FINISHED"], r
+    assert r["state"]["done"] == 6 and r["folder"]["complete"]
+    sim = run["_sims"]["alarm"]
+    assert len(sim.fired) == 6 and sim.lines.count("$H") == 2       # re-homed, no shot twice
+    _check_capture(run["_params"]["out"]["alarm"], run["_params"]["plan"])
+
+
+def test_no_reply_is_reported_and_a_new_device_completes_the_capture(run):
+    m = _ok(run["mute"])
+    f = m["fault"]
+    assert f["result"] is None and "Traceback" not in f["error"]
+    for bit in ("shot 1 of 6", "no reply from the gantry within 1 s", "G90 G0", "1 of 6 shots are saved"):
+        assert bit in f["error"], f["error"]
+    assert f["folder"] == {"ok": True, "done": 1, "shots": 6, "complete": False}
+    assert m["resume"]["result"] == ["FINISHED"], m["resume"]
+    assert len(run["_sims"]["fresh"].fired) == 5
+    _check_capture(run["_params"]["out"]["mute"], run["_params"]["plan"])
+
+
+def test_cancel_holds_and_resets_the_gantry_and_leaves_a_resumable_capture(run):
+    c = _ok(run["cancel"])
+    d = c["during"]
+    assert d["state"]["running"] and d["state"]["total"] == 6 and d["state"]["done"] >= 2
+    assert d["poll"] and not d["start_poll"]          # Cancel offered, a second Start not
+    assert d["status"][0][0].startswith("Shots: ") and any(t.startswith("Elapsed: ") for t, _, _ in d["status"])
+    assert c["cancel"] == [["FINISHED"], None] and c["stopping"]["stopping"]
+    a = c["after"]
+    assert a["state"] == "CANCELLED" and a["rc"] == 130 and a["seconds"] < 5, a
+    assert a["active"] == 0 and not a["poll_after"] and not a["ui"]["running"]
+    msg = a["ui"]["message"]
+    assert msg.startswith("cancelled at shot ") and "feed hold sent; soft reset done" in msg
+    assert msg.endswith("press Start again to resume.")
+    assert a["ui"]["result"] == "CANCELLED" and a["status"][0][1] == "CANCEL"
+    done = a["folder"]["done"]
+    assert 2 <= done < 6 and not a["folder"]["complete"]
+    sim = run["_sims"]["cancel"]
+    i = max(k for k, b in enumerate(sim.realtime) if b == b"!")
+    assert b"\x18" in sim.realtime[i:]                 # soft reset after the feed hold
+    r = c["resume"]
+    assert r["result"] == ["FINISHED"], r
+    assert len(sim.fired) <= 6 + 1                     # at most the shot in progress again
+    _check_capture(run["_params"]["out"]["cancel"], run["_params"]["plan"])
+
+
+def test_a_port_that_does_not_open_is_the_child_error_line(run):
+    p = _ok(run["port_error"])
+    assert p["result"] is None and p["active"] == 0
+    assert p["error"].count("cannot open the gantry port '/nonexistent/tty-ist'") == 1
+    assert "Traceback" not in p["error"] and p["state"]["result"] == "FAILED"
+    assert p["status"][0][1] == "ERROR" and len(p["status"]) == 4      # nothing saved: no resume line
+
+
+def test_the_blender_part_stays_within_budget(run):
+    print(f"capture panel driver: {run['_seconds']:.1f} s")
+    assert run["_seconds"] < 60
