@@ -221,8 +221,9 @@ def _texel_map(folder, doc, name, H, W, chans):
     return a[..., :chans], folder / rel
 
 
-def _unit(a, f, name):
+def _unit(a, f, name, where):
     dev = np.abs(np.linalg.norm(a.astype(np.float64), axis=-1) - 1.0)
+    dev = dev if where is None else dev[where]
     bad = int(np.count_nonzero(dev > 1e-3))
     if bad:
         raise TreeFileError(f, f"{name}: {bad} texels are not unit vectors (length off by up to "
@@ -232,31 +233,33 @@ def _unit(a, f, name):
 
 def _frame_maps(folder, doc, H, W):
     """mask, normals, tangents; normal_map.exr is checked against normals.exr, or stands
-    in for it when tree.json has "normals": null (a replaced, e.g. painted, map)."""
+    in for it when tree.json has "normals": null (a replaced, e.g. painted, map). Unit
+    length is required inside the mask only (outside it the maps carry nothing)."""
     mask, _ = _texel_map(folder, doc, "mask", H, W, 1)
     n, fn = _texel_map(folder, doc, "normals", H, W, 3)
     t, ft = _texel_map(folder, doc, "tangents", H, W, 3)
     c, fc = _texel_map(folder, doc, "normal_map", H, W, 3)
+    inside = None if mask is None else mask[..., 0] > 0.5
     if n is not None:
-        _unit(n, fn, "normals")
+        _unit(n, fn, "normals", inside)
     if t is not None:
-        _unit(t, ft, "tangents")
+        _unit(t, ft, "tangents", inside)
     if c is not None:
-        why = normal_map.problem(c)
+        why = normal_map.problem(c, inside)
         if why:
             raise TreeFileError(fc, f"normal_map: {why}")
         decoded = normal_map.decode(c)
         if n is None:
             n = decoded
         else:
-            deg = normal_map.disagreement_deg(n, decoded)
+            deg = normal_map.disagreement_deg(n, decoded, inside)
             if deg > normal_map.AGREE_DEG:
                 raise TreeFileError(fc, f"normal_map disagrees with {fn.name} by up to {deg:.2f} "
                                     "degrees; to use an edited normal map, set \"normals\": null "
                                     "in tree.json (the normals are then decoded from it)")
     if t is not None and n is None:
         raise TreeFileError(ft, "tangents without normals (normals.exr or normal_map.exr)")
-    return {"mask": None if mask is None else mask[..., 0] > 0.5, "normals": n, "tangents": t}
+    return {"mask": inside, "normals": n, "tangents": t}
 
 
 def load_tree(path):

@@ -21,9 +21,11 @@ AGREE_DEG = 0.5        # normal_map.exr against normals.exr
 
 
 def encode(normals):
-    """Sample-frame unit normals (H, W, 3) -> tangent-space colours 0.5 n + 0.5 (float32)."""
+    """Sample-frame unit normals (H, W, 3) -> tangent-space colours 0.5 n + 0.5 (float32);
+    a zero vector (e.g. outside the mask) becomes +z, the plane's own normal."""
     n = np.asarray(normals, dtype=np.float64)
-    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(norm > 1e-6, n / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
     return (0.5 * n + 0.5).astype(np.float32)
 
 
@@ -33,9 +35,12 @@ def decode(colours):
     return (n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)).astype(np.float32)
 
 
-def problem(colours):
-    """A sentence saying why `colours` is not a normal map, or None when it is one."""
+def problem(colours, where=None):
+    """A sentence saying why `colours` is not a normal map (at the texels `where`, an
+    (H, W) bool mask; all by default), or None when it is one."""
     c = np.asarray(colours, dtype=np.float64)
+    if where is not None:
+        c = c[where]
     out = np.count_nonzero(np.any((c < -1e-4) | (c > 1 + 1e-4), axis=-1))
     if out:
         return f"{out} texels have colours outside [0, 1] (expected 0.5 n + 0.5)"
@@ -47,7 +52,8 @@ def problem(colours):
     return None
 
 
-def disagreement_deg(a, b):
-    """Largest angle (degrees) between the unit vectors of two (H, W, 3) maps."""
+def disagreement_deg(a, b, where=None):
+    """Largest angle (degrees) between the unit vectors of two (H, W, 3) maps (at `where`)."""
     d = np.sum(np.asarray(a, np.float64) * np.asarray(b, np.float64), axis=-1)
+    d = d if where is None else d[where]
     return float(np.degrees(np.arccos(np.clip(d.min(), -1.0, 1.0)))) if d.size else 0.0

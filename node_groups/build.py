@@ -447,17 +447,18 @@ def build_material(tree, name, image_dir=None, pack=False, light=None,
         return _tex(g, img, weight_interpolation, "EXTEND", uv, name=f"IST {kind}",
                     label=f"{kind} map").outputs["Color"]
 
-    def frame_vector(kind, data):
+    def frame_vector(kind, data, default):
         # Image Texture (Non-Color, 0.5 v + 0.5, OpenGL +Y) -> Normal Map (tangent space of
         # the active UV map): the world-space vector. Paint or swap the image to edit it.
         nm = g.node("ShaderNodeNormalMap", f"{kind} (tangent space)", space="TANGENT")
         nm.name = f"IST {kind} Node"
-        g.feed(nm.inputs["Color"], texel_map(kind, tangent_space_rgb(data)))
+        g.feed(nm.inputs["Color"], texel_map(kind, tangent_space_rgb(data, default)))
         return nm.outputs["Normal"]
 
-    N = frame_vector("Normal Map", tree.normals) if tree.normals is not None else geo.outputs["Normal"]
+    N = (frame_vector("Normal Map", tree.normals, (0.0, 0.0, 1.0)) if tree.normals is not None
+         else geo.outputs["Normal"])
     if tree.tangents is not None:
-        T = frame_vector("Tangent Map", tree.tangents)
+        T = frame_vector("Tangent Map", tree.tangents, (1.0, 0.0, 0.0))
     else:
         T = g.node("ShaderNodeTangent", "UV tangent", direction_type="UV_MAP").outputs["Tangent"]
 

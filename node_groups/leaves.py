@@ -267,12 +267,14 @@ def rgba_bottom_up(img, flip=True):
     return np.ascontiguousarray(out).ravel()
 
 
-def tangent_space_rgb(vectors):
-    """Sample-frame unit vectors (H, W, 3) -> Normal Map colours 0.5 v + 0.5 (OpenGL, +Y up).
+def tangent_space_rgb(vectors, default=(0.0, 0.0, 1.0)):
+    """Sample-frame unit vectors (H, W, 3) -> Normal Map colours 0.5 v + 0.5 (OpenGL, +Y up),
+    as ist_addon/normal_map.encode; zero vectors (outside a mask) become `default`.
 
     The plane's UV u runs along the sample frame's +x and v along +y, so its tangent
     space is the sample frame and the encoding is direct.
     """
     v = np.asarray(vectors, dtype=np.float64)
-    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+    norm = np.linalg.norm(v, axis=-1, keepdims=True)
+    v = np.where(norm > 1e-6, v / np.maximum(norm, 1e-12), np.asarray(default, np.float64))
     return (0.5 * v + 0.5).astype(np.float32)

@@ -98,6 +98,16 @@ def test_normal_map_renders_as_relight_and_flipped_green_does_not(tmp_path):
     assert res["colorspace"] == "Non-Color" and res["normal_map_space"] == "TANGENT"
 
 
+def test_node_image_encoding_is_the_ist_normal_map():
+    from ist_addon.normal_map import decode, encode
+    from node_groups.leaves import tangent_space_rgb
+    n = embossed_normals(9, 7)
+    n[0, 0] = 0.0                                   # outside a mask: +z
+    assert np.array_equal(tangent_space_rgb(n), encode(n))
+    np.testing.assert_allclose(decode(encode(n))[1:], n[1:], atol=1e-6)
+    assert np.array_equal(encode(n)[0, 0], [0.5, 0.5, 1.0])
+
+
 def load_tree_flat(tree):
     """The same tree with every normal +z (what the map adds to the shading)."""
     import copy

@@ -191,3 +191,18 @@ def test_bad_frame_maps_are_refused(tmp_path, name, fn, message):
     _spoil(p, name, fn)
     with pytest.raises(ISTError, match=message):
         load_tree(p)
+
+
+def test_frames_outside_the_mask_are_not_checked(tmp_path):
+    tree = _frames_tree(np.random.default_rng(3))
+    tree.mask[:2] = False
+    tree.normals[:2] = 0.0                      # e.g. a fit that leaves masked texels empty
+    tree.tangents[:2] = 0.0
+    p = save_tree(tree, tmp_path / "t.ist")
+    back = load_tree(p)
+    np.testing.assert_allclose(back.normals[2:], tree.normals[2:], atol=1e-7)
+    from ist_addon.imageio import read_pixels
+    assert np.array_equal(read_pixels(p / "normal_map.exr").rgb[:2], np.full((2, 5, 3), [0.5, 0.5, 1.0]))
+    tree.normals[3, 1] = 0.0                    # ... but inside it they must be unit
+    with pytest.raises(ISTError, match=r"normals: 1 texels are not unit"):
+        load_tree(save_tree(tree, tmp_path / "t.ist"))
