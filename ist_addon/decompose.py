@@ -36,6 +36,7 @@ TERMS_GAIN = 0.2        # relative held-out gain one more term must bring
 ENERGY_FIT = dict(tol=1e-4, max_iter=30)  # dual of the energy H-step; exact feasibility is kept
 ANISO_ROWS = 16         # full rows on the 1.8M-cell anisotropic grid (memory: ~22 MB a row)
 ANISO_ENERGY_FIT = dict(tol=1e-3, max_iter=8)
+ISO_REFINE_MAX_ANISOTROPY = 3.0   # Ward-fit alpha ratio above which isotropic bases do not refine
 BRDF_FIT = dict(tol=1e-5, max_iter=150, n_restarts=2)   # BRDF level (Section 4.3.2)
 
 
@@ -52,7 +53,10 @@ class Options:
     seed: int = 0
     max_terms: int = 5          # largest K tried by terms='auto'
     grid: str = "isotropic"     # 'isotropic' | 'anisotropic' (64x64 parabolic w_h map)
-    normals: str = "auto"       # per-texel frames (Tree 3): 'auto' (when not planar) | 'on' | 'off' 
+    normals: str = "auto"       # per-texel frames (Tree 3): 'auto' (when not planar) | 'on' | 'off'
+    normal_iterations: int = 3  # Section 5 refinements after the Ward fit (0: Ward frames only)
+    normal_tol: float = 0.01    # stop when one refinement lowers the error by less (relative)
+    tangent_axis: str = "wide"  # Ward-fit tangent on the 'wide' or 'narrow' lobe axis
     n_columns: int = 50
     n_rows: int = 100
     conf_floor: float = 0.05    # confidence kept for push-pull-filled cells (Section 4.4.1)
@@ -67,13 +71,22 @@ class Options:
                 raise ISTError(f"terms must be between 1 and 12, got {self.terms}")
         for name, allowed in (("levels", LEVELS), ("color_on", ("brdf", "weights")),
                               ("curves", ("rgb", "hsv")), ("grid", ("isotropic", "anisotropic")),
-                              ("normals", ("auto", "on", "off"))):
+                              ("normals", ("auto", "on", "off")), ("tangent_axis", ("wide", "narrow"))):
             if getattr(self, name) not in allowed:
                 raise ISTError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         for name in ("lam", "mu"):
             v = float(getattr(self, name))
             if not np.isfinite(v) or v < 0:
                 raise ISTError(f"{name} must be a finite number >= 0, got {v!r}")
+        try:
+            self.normal_iterations = int(self.normal_iterations)
+        except (TypeError, ValueError):
+            raise ISTError(f"normal_iterations must be a whole number, got {self.normal_iterations!r}") from None
+        if not 0 <= self.normal_iterations <= 20:
+            raise ISTError(f"normal_iterations must be between 0 and 20, got {self.normal_iterations}")
+        tol = float(self.normal_tol)
+        if not np.isfinite(tol) or not 0 <= tol < 1:
+            raise ISTError(f"normal_tol must be in [0, 1), got {self.normal_tol!r}")
         if not 1 <= int(self.max_terms) <= 12:
             raise ISTError(f"max_terms must be between 1 and 12, got {self.max_terms}")
         return self
@@ -370,20 +383,24 @@ def level_errors(levels, weights, capture, full):
 
 # ---------------------------------------------------------------- the pipeline
 
-def texel_frames(capture, progress):
+def texel_frames(capture, progress, tangent_axis="wide"):
     """Per-texel normal and tangent maps (H, W, 3) from a Ward + Lambert fit with the
-    frame free (Section 5, step 1); +z and +x outside the mask."""
+    frame free (Section 5, step 1); +z and +x outside the mask.  Also returns the
+    gray observations the refinement (step 3) uses."""
     from .normals.fit import fit_ward
+    from .normals.refine import Observations
     from .normals.samples import gather_samples
     progress("normals", 0.0, "reading the samples of every texel")
     samples = gather_samples(capture)
-    fit = fit_ward(samples, progress=lambda d, t: progress("normals", d / max(t, 1),
-                                                           f"Ward fit {d}/{t}"))
+    fit = fit_ward(samples, tangent_axis=tangent_axis,
+                   progress=lambda d, t: progress("normals", d / max(t, 1), f"Ward fit {d}/{t}"))
+    obs = Observations.from_samples(samples, anisotropy=fit.anisotropy)
+    del samples
     n, t = fit.maps()
     bad = np.linalg.norm(n, axis=-1) < 0.5
     n[bad], t[bad] = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)
     progress("normals", 1.0, f"frames for {int((~bad).sum())} texels")
-    return n.astype(np.float32), t.astype(np.float32)
+    return n.astype(np.float32), t.astype(np.float32), obs
 
 
 def _weight_maps(sub, fit, K, capture, color_on):
@@ -397,32 +414,56 @@ def _weight_maps(sub, fit, K, capture, color_on):
     return weights.reshape(K, H, W, -1)
 
 
-def decompose(capture, opts=None, progress=None, capture_hash=None):
-    """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
+@dataclass
+class _Factored:
+    """One pass of steps 1-3 in given frames: the matrices, SACLS and the tabular bases."""
+
+    sub: object
+    full: object
+    fit: object
+    K: int
+    scores: object
+    Vg: np.ndarray
+    Cg: np.ndarray
+    levels: dict            # level -> K Basis (tabular, 2d, 1d down to opts.levels)
+    weights: np.ndarray     # (K, H, W, C) weight maps, energy moved in (Section 4.3.1)
+
+
+def _levels(rho, conf, grid, opts, progress):
+    """Steps 4-5: the tabular bases and, below them, their 2D and 1D factors."""
+    K = len(rho)
+    gray = opts.color_on == "weights"
+    levels = {"tabular": [Basis([], tabular=leaf) for leaf in _tabular_leaves(rho, grid, gray)]}
+    if opts.levels != "tabular":
+        levels["2d"], levels["1d"] = [], []
+        for t in range(K):
+            t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts)
+            for term in t2 + (t1 or []):
+                for leaf in term.leaves:
+                    if gray:
+                        leaf.values, leaf.space = leaf.values[..., :1].copy(), "linear"
+            levels["2d"].append(Basis(t2))
+            if t1 is not None:
+                levels["1d"].append(Basis(t1))
+            progress("brdf", (t + 1) / K, f"basis {t + 1}/{K} factored")
+        if opts.levels == "2d" or not levels["1d"]:
+            del levels["1d"]
+    return levels
+
+
+def _factor(capture, opts, grid, n_rows, normals, tangents, progress, K=None):
+    """Steps 1-3: matrix in the frames (grid mode when given), W by SACLS, tabular rho."""
     from .matrix import subsample
-    opts = replace(opts or Options()).checked()      # a copy: the caller's options stay as given
-    use_frames = opts.normals == "on" or (opts.normals == "auto" and not capture.planar)
-    if not capture.planar and not use_frames:
-        raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
-                       "texel needs its own normal: use --normals auto or on")
-    progress = progress or _noop
-    normals = tangents = None
-    if use_frames:
-        normals, tangents = texel_frames(capture, progress)
-    aniso = opts.grid == "anisotropic"
-    grid = AnisoGrid() if aniso else IsoGrid()
-    if aniso and opts.levels == "1d":
-        opts.levels = "2d"               # anisotropic trees stop at the 2D maps (Section 3)
-    n_rows = min(opts.n_rows, ANISO_ROWS) if aniso else opts.n_rows
+    use_frames = normals is not None
     progress("matrix", 0.0, f"reading {capture.n_images} images")
     sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=n_rows, seed=opts.seed,
-                          mode="grid" if use_frames else "auto", normals=normals, tangents=tangents,
-                          progress=lambda d, t: progress("matrix", d / t, f"image {d}/{t}"))
+                          mode="grid" if use_frames else "auto", grid=grid if use_frames else None,
+                          normals=normals, tangents=tangents, progress=lambda d, t: progress("matrix", d / t, f"image {d}/{t}"))
     Vf, Cf = _rows_for_fit(sub.V, sub.C, opts.color_on)
     scores = None
-    if opts.terms == "auto":
+    if K is None and opts.terms == "auto":
         K, scores = choose_terms(Vf, Cf, opts, progress)
-    else:
+    elif K is None:
         K = opts.terms
     progress("weights", 0.0, f"SACLS with K={K}")
     # Full confidence everywhere: the unweighted solver (one shared Gram) is exact and faster.
@@ -440,28 +481,103 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
     Vg, Cg = _grid_rows(full, grid, capture)
     rho, conf = tabular_bases(W_B, Vg, Cg, grid, opts.conf_floor, opts.color_on)
     progress("basis", 1.0, f"{K} tabular basis BRDFs on a {'x'.join(map(str, grid.shape))} grid")
-
-    axes_c, axes_n = _axes(grid)
-    gray = opts.color_on == "weights"
-    levels = {"tabular": [Basis([], tabular=Leaf(axes_n, axes_c,
-                                                   rho[t].reshape(*grid.shape, 3)[..., :1 if gray else 3],
-                                                   role="tabular")) for t in range(K)]}
-    if opts.levels != "tabular":
-        levels["2d"], levels["1d"] = [], []
-        for t in range(K):
-            t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts)
-            for term in t2 + (t1 or []):
-                for leaf in term.leaves:
-                    if gray:
-                        leaf.values, leaf.space = leaf.values[..., :1].copy(), "linear"
-            levels["2d"].append(Basis(t2))
-            if t1 is not None:
-                levels["1d"].append(Basis(t1))
-            progress("brdf", (t + 1) / K, f"basis {t + 1}/{K} factored")
-        if opts.levels == "2d" or not levels["1d"]:
-            del levels["1d"]
+    levels = _levels(rho, conf, grid, opts, progress)
     weights = _weight_maps(sub, fit, K, capture, opts.color_on)
     conserve_energy(levels, weights, grid)
+    return _Factored(sub, full, fit, K, scores, Vg, Cg, levels, weights)
+
+
+def _tabular_leaves(rho, grid, gray):
+    axes_c, axes_n = _axes(grid)
+    return [Leaf(axes_n, axes_c, r.reshape(*grid.shape, 3)[..., :1 if gray else 3], role="tabular")
+            for r in rho]
+
+
+def alternate(capture, opts, grid, n_rows, normals, tangents, obs, progress):
+    """Section 5, steps 2-3 repeated: factor in the current frames, refine every texel's
+    normal (and, on the anisotropic grid, tangent) against the factored bases
+    (normals/refine.py), factor again, until the error falls by less than
+    opts.normal_tol (relative) or after opts.normal_iterations refinements.
+
+    The error is refine.rms: the gray residual of every texel's observations predicted
+    by the tabular tree in its frames.  The state with the lowest error is kept.
+    Returns (factored, normals, tangents, record for tree.errors['normals']).
+    """
+    from .normals import refine
+    from .normals import ward as WD
+    H, W = capture.height, capture.width
+    idx = obs.index
+    B = WD.frames_from(normals.reshape(-1, 3)[idx], tangents.reshape(-1, 3)[idx])
+    n_angles = 3 if grid.kind == "anisotropic" else 2
+    # isotropic bases cannot explain an anisotropic lobe: those texels keep the Ward frame
+    free = np.ones(len(idx), bool) if n_angles == 3 else obs.anisotropy < ISO_REFINE_MAX_ANISOTROPY
+
+    def score(f, B):
+        lv = opts.levels
+        model = refine.GrayModel(f.levels[lv], f.weights, idx, use_tabular=lv == "tabular")
+        return model, refine.rms(refine.costs(model, obs, B), obs)
+
+    def to_maps(B):
+        n, t = normals.copy().reshape(-1, 3), tangents.copy().reshape(-1, 3)
+        n[idx], t[idx] = B[..., 2], B[..., 0]
+        return n.reshape(H, W, 3).astype(np.float32), t.reshape(H, W, 3).astype(np.float32)
+
+    f = _factor(capture, opts, grid, n_rows, normals, tangents, progress)
+    model, err = score(f, B)
+    trace, refined = [err], []
+    best = (err, 0, f, normals, tangents)
+    msg = lambda: "error trace " + " -> ".join(f"{e:.5g}" for e in trace)
+    progress("normals", 0.0, f"alternation: {msg()}")
+    n = 0
+    for n in range(1, int(opts.normal_iterations) + 1):
+        quiet = lambda stage, frac, message="", objective=None: progress(
+            "normals", (n - 1 + 0.5 * (stage != "normals") + 0.5 * frac * (stage == "normals"))
+            / opts.normal_iterations, f"iteration {n}: {stage} {message}"[:80], objective)
+        B, c1 = refine.refine_subset(model, obs, B, free, n_angles=n_angles,
+                                     progress=lambda d, t: quiet("normals", d / t, f"refine {d}/{t}"))
+        refined.append(refine.rms(c1, obs))
+        normals_n, tangents_n = to_maps(B)
+        f = _factor(capture, opts, grid, n_rows, normals_n, tangents_n, quiet, K=f.K)
+        model, err = score(f, B)
+        trace.append(err)
+        progress("normals", n / opts.normal_iterations, f"iteration {n}: {msg()}")
+        if err < best[0]:
+            best = (err, n, f, normals_n, tangents_n)
+        if err > (1.0 - opts.normal_tol) * trace[-2]:
+            break
+    _, kept, f, normals, tangents = best
+    record = {"iterations": n, "trace": trace, "refined": refined, "kept": kept, "init": "ward",
+              "tol": opts.normal_tol, "angles": n_angles, "refined_texels": int(free.sum()),
+              "error": f"gray RMS of I = pixel / E over confident samples, {opts.levels} level of "
+                       "the tree in the texel frames"}
+    return f, normals, tangents, record
+
+
+def decompose(capture, opts=None, progress=None, capture_hash=None):
+    """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels)."""
+    opts = replace(opts or Options()).checked()      # a copy: the caller's options stay as given
+    use_frames = opts.normals == "on" or (opts.normals == "auto" and not capture.planar)
+    if not capture.planar and not use_frames:
+        raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
+                       "texel needs its own normal: use --normals auto or on")
+    progress = progress or _noop
+    aniso = opts.grid == "anisotropic"
+    grid = AnisoGrid() if aniso else IsoGrid()
+    if aniso and opts.levels == "1d":
+        opts.levels = "2d"               # anisotropic trees stop at the 2D maps (Section 3)
+    n_rows = min(opts.n_rows, ANISO_ROWS) if aniso else opts.n_rows
+    normals = tangents = normal_record = None
+    if use_frames:
+        normals, tangents, obs = texel_frames(capture, progress, opts.tangent_axis)
+        f, normals, tangents, normal_record = alternate(capture, opts, grid, n_rows, normals,
+                                                        tangents, obs, progress)
+        del obs
+    else:
+        f = _factor(capture, opts, grid, n_rows, None, None, progress)
+    sub, full, fit, K, scores = f.sub, f.full, f.fit, f.K, f.scores
+    Vg, Cg = f.Vg, f.Cg
+
+    levels, weights = f.levels, f.weights
     progress("errors", 0.0, "errors at each level")
     if full.mode == "observations":
         errors = level_errors(levels, weights, capture, full)
@@ -475,6 +591,8 @@ def decompose(capture, opts=None, progress=None, capture_hash=None):
                      size_m=capture.size_m, normals=normals, tangents=tangents)
     tree.errors = {"levels": errors, "sacls_rms": fit.rms, "terms_scores": scores,
                    "error_rows": int(full.V.shape[0])}
+    if normal_record is not None:
+        tree.errors["normals"] = normal_record
     tree.options = {**asdict(opts), "terms": K, "terms_requested": opts.terms,
                     "grid": grid.to_dict(), "matrix_mode": sub.mode}
     tree.provenance = {"software": f"inverse-shade-trees {__version__}", "capture": str(capture.path),

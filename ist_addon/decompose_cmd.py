@@ -28,6 +28,12 @@ def add_arguments(p):
     p.add_argument("--curves", default="rgb", choices=("rgb", "hsv"))
     p.add_argument("--normals", default="auto", choices=("auto", "on", "off"),
                    help="per-texel normal and tangent maps from a Ward fit (Tree 3); auto: when not planar")
+    p.add_argument("--normal-iterations", type=int, default=3, dest="normal_iterations",
+                   help="Section 5 refinements of the frames against the factorization after the "
+                        "Ward fit, until the error stops falling (default 3; 0: Ward frames only)")
+    p.add_argument("--tangent-axis", default="wide", choices=("wide", "narrow"), dest="tangent_axis",
+                   help="Ward-fit tangent along the wider lobe axis (default) or the narrower one "
+                        "(brushed metal: along the brushing)")
     p.add_argument("--grid", default="isotropic", choices=("isotropic", "anisotropic"),
                    help="anisotropic: w_h on a 64x64 parabolic map; the tree then stops at the 2D level")
     p.add_argument("--lam", type=float, default=100.0, help="sparsity weight, units of var(V) (default 100)")
@@ -48,6 +54,8 @@ class Reporter:
         self.mode, self.stream = mode, stream
         self.t0 = time.monotonic()
         self.last = 0.0
+        self.peak = 0.0      # the overall fraction never goes back (the Section 5 alternation
+                             # re-enters earlier stages)
         self.offsets, acc = {}, 0.0
         for name, share in STAGES:
             self.offsets[name] = (acc, share)
@@ -58,7 +66,7 @@ class Reporter:
         return min(1.0, start + share * max(0.0, min(1.0, fraction)))
 
     def __call__(self, stage, fraction, message="", objective=None):
-        total = self.overall(stage, fraction)
+        total = self.peak = max(self.peak, self.overall(stage, fraction))
         if self.mode == "json":
             rec = {"stage": stage, "fraction": round(total, 4), "stage_fraction": round(fraction, 4),
                    "message": message, "objective": objective,
@@ -89,6 +97,10 @@ def summary(tree, out, seconds):
     lines = [f"wrote {out}: K={tree.n_terms} terms, level {tree.level}, {seconds:.1f} s"]
     for lv, e in (tree.errors.get("levels") or {}).items():
         lines.append(f"  {lv:8s} cosine-weighted RMS {e['rms']:.5g}  relative {e['relative']:.4f}")
+    nrm = tree.errors.get("normals")
+    if nrm:
+        lines.append(f"  normals: Ward init + {nrm['iterations']} refinement iteration(s), kept "
+                     f"{nrm['kept']}; error trace " + " -> ".join(f"{e:.5g}" for e in nrm["trace"]))
     scores = tree.errors.get("terms_scores")
     if scores:
         lines.append("  terms auto: held-out RMS " + ", ".join(f"K={k}: {v:.4g}" for k, v in scores.items()))
@@ -107,7 +119,8 @@ def run(args):
         raise ISTError(f"{out}: already exists; pass --force to replace it")
     opts = Options(terms=args.terms, levels=args.levels, color_on=args.color_on, curves=args.curves,
                    lam=args.lam, mu=args.mu, seed=args.seed, max_terms=args.max_terms,
-                   grid=args.grid, normals=args.normals).checked()
+                   grid=args.grid, normals=args.normals, normal_iterations=args.normal_iterations,
+                   tangent_axis=args.tangent_axis).checked()
     capture = load_capture(args.capture)
     old = {s: signal.signal(s, _cancel) for s in (signal.SIGINT, signal.SIGTERM)}
     rep = Reporter(args.progress)
