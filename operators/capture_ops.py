@@ -183,11 +183,12 @@ class CaptureSession:
         self.job.wait()                     # drain the reader threads
         for rec in self.job.poll():
             self._progress(rec)
-        if self.job.cancelled:
+        j = self.job
+        if j.returncode == 0 and j.last and j.last.get("stage") == "done":
+            return self._ended("DONE")          # finished before a late Cancel reached it
+        if j.cancelled and not j.line_starting("error:"):
             return self._ended("CANCELLED")
-        if self.job.returncode == 0 and self.job.last and self.job.last.get("stage") == "done":
-            return self._ended("DONE")
-        return self._ended("FAILED")
+        return self._ended("FAILED")            # a fault, even one met while stopping
 
     def _ended(self, state):
         if self in CAPTURES:
@@ -243,11 +244,14 @@ class CaptureSession:
         line = j.line_starting("interrupted")
         if line:
             return "cancelled " + _in_panel_words(line[len("interrupted"):].strip())
-        if self.killed or (j.returncode is not None and j.returncode < 0):
+        resume = f"the capture folder {self.opts['out']} can be resumed with Start"
+        if self.killed:
             return (f"cancelled: the capture process did not stop within {STOP_GRACE:g} s and was "
-                    f"killed; the gantry may not have been reset. The capture folder "
-                    f"{self.opts['out']} can be resumed with Start")
-        return f"cancelled; the capture folder {self.opts['out']} can be resumed with Start"
+                    f"killed, so the gantry may not have been reset; {resume}")
+        if j.returncode is not None and j.returncode < 0:
+            return (f"cancelled: the capture process was {jobmod.describe_exit(j.returncode)} before "
+                    f"it could stop the gantry; {resume}")
+        return f"cancelled; {resume}"
 
     def result_text(self, state):
         st = getattr(self.wm, "ist_capture_job", None) if self.wm is not None else None

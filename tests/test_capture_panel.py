@@ -399,6 +399,24 @@ def test_capture_cli_progress_json_lines_are_read_by_the_job_runner(tmp_path):
     assert all(r["elapsed"] >= 0 for r in recs) and job.stderr_tail == ""
 
 
+def test_request_stop_does_not_wait_and_kill_after_ends_a_child_that_ignores_sigterm():
+    code = ("import signal, sys, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "print('ready', file=sys.stderr, flush=True)\ntime.sleep(60)")
+    job = jobmod.Job([sys.executable, "-c", code], what="capture process").start()
+    while "ready" not in job.stderr_tail and job.running:
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    job.request_stop()
+    job.request_stop()                                 # idempotent: one SIGTERM, one clock
+    assert time.monotonic() - t0 < 0.1 and job.running and job.cancelled
+    assert job.kill_after(0.3) is False and job.running
+    while time.monotonic() - t0 < 0.35:
+        time.sleep(0.02)
+    assert job.kill_after(0.3) is True
+    assert job.wait(timeout=5) == -9 and job.error_message() == "cancelled"
+    assert job.kill_after(0.3) is False                # already ended
+
+
 # ------------------------------------------------------------------ in Blender
 
 def test_registers_everything_without_importing_the_core_and_unregisters(run):
