@@ -130,6 +130,20 @@ def _abs(path):
     return os.path.abspath(bpy.path.abspath(path))
 
 
+def import_target(context):
+    """The capture folder the Import Capture button decomposes: the one the last run
+    finished, or a complete capture folder in the Capture field; '' for none."""
+    from . import capture_ops
+    st = context.window_manager.ist_capture_job
+    if st.running:
+        return ""
+    if st.result == "DONE" and st.out_dir:
+        return st.out_dir
+    out = _abs(context.scene.ist_capture.out_dir)
+    fs = capture_ops.folder_summary(out) if out else None
+    return out if fs and fs.get("ok") and fs["complete"] else ""
+
+
 def draw_capture(layout, context):
     from . import capture_ops
     cap = context.scene.ist_capture
@@ -218,7 +232,7 @@ def draw_capture(layout, context):
         row.operator("ist.capture_cancel", text="Cancel", icon="CANCEL")
         return
     layout.operator("ist.capture_start", text="Start", icon="PLAY")
-    done_dir = st.out_dir if st.result == "DONE" else (out if fs and fs.get("ok") and fs["complete"] else "")
+    done_dir = import_target(context)
     if done_dir:
         s = context.scene.ist_settings
         op = layout.operator("import_scene.ist_capture", text="Import Capture", icon="IMPORT")

@@ -171,7 +171,14 @@ def start():
 
 def full():
     configure("full", trigger="shell:" + P["camera"])
-    return start()
+    res = start()
+    # the panel's Import Capture button: import_scene.ist_capture on the finished folder
+    target = panel.import_target(bpy.context)
+    before = set(bpy.data.materials.keys())
+    res["import_target"] = target
+    res["import"] = op(bpy.ops.import_scene.ist_capture, filepath=target, terms=1)
+    res["new_materials"] = sorted(set(bpy.data.materials.keys()) - before)
+    return res
 
 
 def fault(name, resume_on):
@@ -487,7 +494,7 @@ def test_setup_errors_name_the_option_and_start_no_process(run):
     assert not e["never_exists"]
 
 
-def test_start_in_background_mode_makes_a_complete_capture_with_a_shell_trigger(run):
+def test_start_in_background_mode_makes_a_complete_capture_that_imports(run):
     f = _ok(run["full"])
     assert f["result"] == ["FINISHED"], f
     st = f["state"]
@@ -498,6 +505,8 @@ def test_start_in_background_mode_makes_a_complete_capture_with_a_shell_trigger(
     man = _check_capture(run["_params"]["out"]["full"], run["_params"]["plan"])
     for e in man["images"]:            # the shell camera wrote the shot index into its photo
         assert _pixels(Path(run["_params"]["out"]["full"]) / e["file"])[0, 0, 0] == e["shot"]
+    assert f["import_target"] == run["_params"]["out"]["full"]
+    assert f["import"] == [["FINISHED"], None] and f["new_materials"] == ["IST cap_full"]
     sim = run["_sims"]["full"]
     assert sim.fired == [] and sum(l.startswith("G90 G0") for l in sim.lines) == 6
     assert os.listdir(run["_params"]["incoming"]["full"]) == []
