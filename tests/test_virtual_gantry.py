@@ -176,3 +176,18 @@ def test_refuses_a_non_empty_output(runs, tmp_path):
     assert proc.returncode == 2 and "not empty" in proc.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["taken"]
     assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_stdout_is_the_summary_and_progress_goes_to_stderr(runs, tmp_path):
+    """Blender's per-render "Saved: ..." lines are kept off stdout, so the JSON summary
+    is all of it; progress lines go to stderr unless --quiet."""
+    plan_file = runs[1]
+    proc = gantry("--plan", plan_file, "--out", tmp_path / "a", "--size", 4)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["images"] == 6
+    assert "Saved:" not in proc.stdout
+    assert "virtual_gantry: 6/6 shots" in proc.stderr
+    quiet = gantry("--plan", plan_file, "--out", tmp_path / "b", "--size", 4, "--quiet")
+    assert quiet.returncode == 0 and "shots" not in quiet.stderr
+    assert len(quiet.stdout.strip().splitlines()) == 1

@@ -2,6 +2,7 @@
 
     python tools/virtual_gantry.py --plan plan.json --out CAPTURE_DIR
         [--blend FILE --object NAME] [--size 64] [--samples 16] [--seed 0] [--force]
+        [--quiet]
 
 The sample is a plane: by default a procedural one built here (0.1 m x 0.1 m, three
 Principled BSDF materials blended by two Mix Shader nodes whose factors are float mask
@@ -25,10 +26,18 @@ Output (written to a hidden sibling folder, renamed into place at the end):
 CAPTURE_DIR/capture.json (ist-capture v1, rectified, linear, images/NNNN.exr float32 RGB)
 and, for the procedural sample, the ground truth CAPTURE_DIR/truth/masks/NN.exr (weight
 of material NN at each texel; they sum to 1) and CAPTURE_DIR/truth/materials.json.
-Prints a JSON summary.
+Prints a JSON summary on stdout and a progress line about every 10% of the shots on
+stderr (--quiet: none).
+
+Importable pieces (tools/roundtrip.py shoots a shade-tree plane with the same rig):
+capture(plan, out, ...) is the whole command; Rig(scene, obj, W) holds the sun, the
+camera and the texel grid of one plane, and Rig.shoot(shot, path) renders and rectifies
+one shot; reset_scene(samples) is the render set-up; mask_weights / MATERIALS /
+build_procedural make the default sample.
 """
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -163,8 +172,7 @@ def build_procedural(W, H, seed):
     obj = bpy.data.objects.new("IST Sample", mesh)
     bpy.context.scene.collection.objects.link(obj)
 
-    mat = bpy.data.materials.new("IST Sample Material")
-    mat.use_nodes = True
+    mat = bpy.data.materials.new("IST Sample Material")   # comes with a node tree in 5.0
     nt = mat.node_tree
     nt.nodes.clear()
     out = nt.nodes.new("ShaderNodeOutputMaterial")
@@ -317,11 +325,32 @@ def camera_coords(scene, cam_obj, P):
     return uv.reshape(P.shape[:-1] + (2,))
 
 
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence fd 1 (Blender prints "Saved: ..." for every render there); stderr stays."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
 def render_float(scene, path):
     import bpy
     from ist_addon.imageio import read_pixels
     scene.render.filepath = str(path)
-    bpy.ops.render.render(write_still=True)
+    with quiet_stdout():
+        bpy.ops.render.render(write_still=True)
     return read_pixels(path).rgb
 
 
@@ -335,43 +364,79 @@ def rectify(img, uv):
     return bilinear(img, px, py).astype(np.float32)
 
 
+class Rig:
+    """The gantry around one plane object of the current scene: a sun and an orthographic
+    camera (make_rig), aimed per shot (set_shot), and the rectification of each render
+    onto the plane's W x H texel grid (camera_coords + rectify).
+
+    Anything with the same object frame (tools/roundtrip.py's shade-tree plane) is shot
+    exactly as the capture was: same pixel pitch, framing, samples and resampling.
+    """
+
+    def __init__(self, scene, obj, W, H=None):
+        self.scene = scene
+        self.frame = sample_frame(obj)
+        self.size_m = tuple(round(float(x), 6) for x in self.frame[2])   # micrometres
+        sx, sy = self.size_m
+        self.W = int(W)
+        self.H = int(H) if H is not None else max(1, int(round(W * sy / sx)))
+        self.points = texel_world(obj, self.W, self.H)
+        self.pitch = min(sx / self.W, sy / self.H)
+        self.sun, self.camera = make_rig(scene)
+
+    def shoot(self, shot, render_path):
+        """(H, W, 3) float32 rectified radiance for one plan shot; the raw render is
+        written to render_path (an .exr)."""
+        set_shot(self.scene, self.sun, self.camera, shot, self.frame, self.pitch)
+        img = render_float(self.scene, render_path)
+        return rectify(img, camera_coords(self.scene, self.camera, self.points))
+
+
+def progress_line(tag, i, n, t0, every=0.1):
+    """'tag: i/n shots, s' on stderr about every 10% of n."""
+    step = max(1, int(round(n * every)))
+    if i == n or i % step == 0:
+        print(f"{tag}: {i}/{n} shots, {time.time() - t0:.1f} s", file=sys.stderr, flush=True)
+
+
 # ---------------------------------------------------------------- main
 
-def run(a):
+def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, force=False,
+            progress=True):
+    """Render the plan file `plan` into the capture folder `out` (see the module docstring);
+    returns the summary dict. Resets Blender's current file. Raises VirtualGantryError
+    (or the plan's AcquireError) before any rendering when an input is wrong."""
     from ist_addon.acquire.atomic import write_json_atomic
     from ist_addon.imageio import write_exr
 
     t0 = time.time()
-    plan = read_plan(a.plan)
-    out = Path(a.out).expanduser().absolute()
-    if out.exists() and not (out.is_dir() and not any(out.iterdir())) and not a.force:
+    plan_obj = read_plan(plan)
+    out = Path(out).expanduser().absolute()
+    if out.exists() and not (out.is_dir() and not any(out.iterdir())) and not force:
         raise VirtualGantryError(f"{out} exists and is not empty (use --force to replace it)")
-    if (a.blend is None) != (a.object is None):
+    if (blend is None) != (object is None):
         raise VirtualGantryError("--blend and --object go together")
-    if a.size < 1:
-        raise VirtualGantryError(f"--size must be >= 1, got {a.size}")
-    if a.blend and not Path(a.blend).is_file():
-        raise VirtualGantryError(f"{a.blend}: no such .blend file")
+    if size < 1:
+        raise VirtualGantryError(f"--size must be >= 1, got {size}")
+    if samples < 1:
+        raise VirtualGantryError(f"--samples must be >= 1, got {samples}")
+    if blend and not Path(blend).is_file():
+        raise VirtualGantryError(f"{blend}: no such .blend file")
     out.parent.mkdir(parents=True, exist_ok=True)
     import bpy
 
-    if a.blend:
-        obj = load_object(a.blend, a.object)
+    if blend:
+        obj = load_object(blend, object)
         truth = None
     else:
         bpy.ops.wm.read_factory_settings(use_empty=True)
         obj = None
-    scene = reset_scene(a.samples)
+    scene = reset_scene(samples)
     if obj is None:
-        obj, truth = build_procedural(a.size, a.size, a.seed)
-    frame = sample_frame(obj)
-    sx, sy = (round(float(x), 6) for x in frame[2])   # micrometres
-    W = a.size
-    H = max(1, int(round(a.size * sy / sx)))
-    if truth is not None and H != W:
+        obj, truth = build_procedural(size, size, seed)
+    rig = Rig(scene, obj, size)
+    if truth is not None and rig.H != rig.W:
         raise AssertionError("procedural sample is square")
-    P = texel_world(obj, W, H)
-    sun_obj, cam_obj = make_rig(scene)
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     umask = os.umask(0)
@@ -382,11 +447,9 @@ def run(a):
         entries = []
         render_dir = tmp / ".renders"
         render_dir.mkdir()
-        for i, shot in enumerate(plan.shots):
-            set_shot(scene, sun_obj, cam_obj, shot, frame, min(sx / W, sy / H))
-            img = render_float(scene, render_dir / f"{i:04d}.exr")
-            uv = camera_coords(scene, cam_obj, P)
-            texels = rectify(img, uv)
+        n = len(plan_obj.shots)
+        for i, shot in enumerate(plan_obj.shots):
+            texels = rig.shoot(shot, render_dir / f"{i:04d}.exr")
             rel = f"images/{i:04d}.exr"
             write_exr(tmp / rel, texels)
             entries.append({"file": rel,
@@ -394,6 +457,8 @@ def run(a):
                             "light_intensity": [float(x) for x in shot.light_intensity],
                             "view": {"direction": [float(x) for x in shot.view]},
                             "exposure": 1.0})
+            if progress:
+                progress_line("virtual_gantry", i + 1, n, t0)
         shutil.rmtree(render_dir)
         if truth is not None:
             (tmp / "truth" / "masks").mkdir(parents=True)
@@ -401,11 +466,12 @@ def run(a):
                 write_exr(tmp / "truth" / "masks" / f"{k:02d}.exr", wk)
             write_json_atomic(tmp / "truth" / "materials.json", truth["materials"])
         manifest = {"format": "ist-capture", "version": 1,
-                    "name": f"virtual gantry: {a.object or 'procedural sample'}",
-                    "rectified": True, "size_m": [sx, sy], "color_space": "linear",
-                    "generator": {"tool": "tools/virtual_gantry.py", "plan": str(a.plan),
-                                  "blend": a.blend, "object": a.object, "seed": a.seed,
-                                  "samples": a.samples, "blender": bpy.app.version_string},
+                    "name": f"virtual gantry: {object or 'procedural sample'}",
+                    "rectified": True, "size_m": list(rig.size_m), "color_space": "linear",
+                    "generator": {"tool": "tools/virtual_gantry.py", "plan": str(plan),
+                                  "plan_sha256": plan_obj.sha256,
+                                  "blend": blend, "object": object, "seed": seed,
+                                  "samples": samples, "blender": bpy.app.version_string},
                     "images": entries}
         write_json_atomic(tmp / "capture.json", manifest)
         old = None
@@ -422,9 +488,14 @@ def run(a):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return {"capture": str(out / "capture.json"), "images": len(entries), "width": W,
-            "height": H, "size_m": [sx, sy], "truth": truth is not None,
+    return {"capture": str(out / "capture.json"), "images": len(entries), "width": rig.W,
+            "height": rig.H, "size_m": list(rig.size_m), "truth": truth is not None,
             "seconds": round(time.time() - t0, 2)}
+
+
+def run(a):
+    return capture(a.plan, a.out, size=a.size, samples=a.samples, seed=a.seed, blend=a.blend,
+                   object=a.object, force=a.force, progress=not a.quiet)
 
 
 def main(argv=None):
@@ -437,6 +508,7 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=16, help="Cycles samples (default 16)")
     ap.add_argument("--seed", type=int, default=0, help="procedural masks seed")
     ap.add_argument("--force", action="store_true", help="replace a non-empty --out")
+    ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     a = ap.parse_args(argv)
     try:
         summary = run(a)
