@@ -46,7 +46,7 @@ def _path(value, what, must=None):
     if value.startswith("//") and not bpy.data.filepath:
         raise CaptureSetupError(f"{what}: {value!r} is relative to the .blend file, which is not "
                                 f"saved yet; save it or choose an absolute path")
-    p = os.path.abspath(bpy.path.abspath(value)).rstrip(os.sep) or os.sep
+    p = os.path.abspath(os.path.expanduser(bpy.path.abspath(value))).rstrip(os.sep) or os.sep
     if must == "file" and not os.path.isfile(p):
         raise CaptureSetupError(f"{what}: {p} is not a file")
     if must == "dir" and not os.path.isdir(p):
@@ -90,6 +90,8 @@ def _cached_json(path, digest):
         return None
     key = (path, st.st_mtime_ns, st.st_size)
     if key not in _FILE_CACHE:
+        if len(_FILE_CACHE) > 64:
+            _FILE_CACHE.clear()
         try:
             with open(path, encoding="utf-8") as f:
                 out = digest(json.load(f))
@@ -174,9 +176,8 @@ class CaptureSession:
         """Read progress; 'RUNNING', or 'DONE' / 'FAILED' / 'CANCELLED' once ended."""
         for rec in self.job.poll():
             self._progress(rec)
-        if self.job.started_at is not None:
-            self._ui(elapsed=time.monotonic() - self.job.started_at)
         if self.job.running:
+            self._ui(elapsed=time.monotonic() - self.job.started_at)
             if self.job.kill_after(STOP_GRACE):
                 self.killed = True
             return "RUNNING"
@@ -222,7 +223,8 @@ class CaptureSession:
         self.request_stop()
         deadline = time.monotonic() + timeout + 1.0
         while self.job is not None and self.job.running and time.monotonic() < deadline:
-            self.job.kill_after(timeout)
+            if self.job.kill_after(timeout):
+                self.killed = True
             time.sleep(0.02)
         return self.tick() if self.job is not None else "CANCELLED"
 
@@ -232,8 +234,9 @@ class CaptureSession:
         if err:
             return _in_panel_words(err[len("error:"):].strip())
         where = f" during {j.last['stage']} ({j.last.get('message', '')})" if j.last else ""
-        lines = j.fatal_lines or j.stderr_tail.splitlines()[-4:]
-        tail = " | ".join(l if len(l) <= 160 else l[:157] + "..." for l in lines)
+        # An unexpected crash: its last line (the exception), or faulthandler's first lines.
+        lines = j.fatal_lines[:3] or j.stderr_tail.splitlines()[-1:]
+        tail = " | ".join(l if len(l) <= 200 else l[:197] + "..." for l in lines)
         if j.returncode == 0:
             return f"the capture process ended without finishing the plan{where}"
         return (f"capture process {jobmod.describe_exit(j.returncode)}{where}"

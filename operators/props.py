@@ -117,6 +117,8 @@ def port_items(self, context):
 
 def ports_found():
     """The listed devices (empty when none was found), from the last scan."""
+    if not _PORT_SCAN["done"]:
+        scan_ports()
     return [it[0] for it in _PORT_ITEMS if it[0] != NO_PORT]
 
 
