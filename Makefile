@@ -11,7 +11,7 @@ OUT     ?= demo_out
 WHEEL_PKGS := scipy==1.16.3 OpenEXR==3.4.4 pyserial==3.5 threadpoolctl==3.8.0
 WHEEL_PLATFORMS := "manylinux_2_28_x86_64 manylinux_2_17_x86_64 manylinux2014_x86_64" "win_amd64" "macosx_14_0_arm64 macosx_11_0_arm64"
 
-.PHONY: venv test demo package validate bench-import bench-acls bench-decompose check-real clean
+.PHONY: venv test demo package validate bench-import bench-acls bench-decompose bench-normals check-real clean
 
 venv: $(STAMP)
 
@@ -56,6 +56,9 @@ bench-acls: $(STAMP)
 
 bench-decompose: $(STAMP)
 	$(PY) bench/bench_decompose.py
+
+bench-normals: $(STAMP)
+	$(PY) bench/bench_normals.py
 
 check-real: $(STAMP)
 	$(PY) tools/check_real.py --data $(DATA)
