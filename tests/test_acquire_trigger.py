@@ -1,5 +1,6 @@
 """Camera triggers (shell command) and the pickup of new images from the incoming folder."""
 
+import os
 import threading
 import time
 
@@ -90,3 +91,24 @@ def test_move_never_overwrites(tmp_path):
     dest.unlink()
     move_no_clobber(src, dest)
     assert dest.read_bytes() == b"new" and not src.exists()
+
+
+def test_interrupted_shell_trigger_kills_the_tool(tmp_path):
+    """Cancel (KeyboardInterrupt) while a tethering tool runs: its process group dies too."""
+    import signal
+    pidfile = tmp_path / "pid"
+    trig = ShellTrigger(f"echo $$ > {pidfile}; exec sleep 30", timeout=60)
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.5)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            trig.fire(0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    pid = int(pidfile.read_text())
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)

@@ -65,6 +65,9 @@ class ShellTrigger:
             _kill_group(proc)
             raise TriggerError(f"trigger command {self.command!r} did not finish within "
                                f"{self.timeout:g} s and was killed") from None
+        except BaseException:           # Ctrl-C / Cancel: the tool must not outlive the run
+            _kill_group(proc)
+            raise
         if proc.returncode != 0:
             tail = err.decode("utf-8", "replace").strip().splitlines()[-3:]
             raise TriggerError(f"trigger command {self.command!r} failed with exit code "
