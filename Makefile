@@ -24,13 +24,18 @@ test: $(STAMP) package
 	@$(PY) -m pytest -q tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo 'make test: pytest collected no tests' >&2; fi; exit $$rc
 
+# The capture comes from the virtual gantry: a 10 x 20 plan rendered by Cycles (bpy
+# module) on the procedural 3-material plane at 64x64 texels, 1 sample per pixel.
 demo: $(STAMP)
-	$(PY) -m ist_addon synth --preset demo --out $(OUT)/capture --force
+	@mkdir -p $(OUT)
+	$(PY) -m ist_addon plan --views 10 --lights 20 --out $(OUT)/plan.json --plot $(OUT)/plan.png --force
+	$(PY) tools/virtual_gantry.py --plan $(OUT)/plan.json --out $(OUT)/capture --size 64 --samples 1 --force
 	$(PY) -m ist_addon inspect $(OUT)/capture --plot $(OUT)/coverage.png
 	$(PY) -m ist_addon decompose $(OUT)/capture -o $(OUT)/demo.ist --force
 	$(PY) -m ist_addon report $(OUT)/demo.ist -o $(OUT)/report
 	$(PY) tools/render_tree.py $(OUT)/demo.ist --out $(OUT)/renders --blend $(abspath $(OUT))/demo.blend --png $(OUT)/render.png
-	@echo "demo outputs: capture $(OUT)/capture (ground truth in truth/), coverage $(OUT)/coverage.png,"
+	@echo "demo outputs: plan $(OUT)/plan.json (coverage $(OUT)/plan.png), virtual capture $(OUT)/capture"
+	@echo "              (ground truth in truth/), capture coverage $(OUT)/coverage.png,"
 	@echo "              shade tree $(OUT)/demo.ist, report $(OUT)/report/index.html,"
 	@echo "              Blender scene $(OUT)/demo.blend and its Cycles render $(OUT)/render.png"
 
