@@ -12,6 +12,8 @@ samples, seed 0, K = 3, level 1d. The thresholds sit above what that run measure
     tabular (numpy relight), median over shots     0.056      < 0.12
     1d relative RMS below the tabular level's      0.545 < 0.866
     node-tree render vs numpy relight, relative    0.0002     < 0.02
+    per-texel Lambert fit (context): relative      0.806      1d below it
+                                     median        2.29       1d median < 1/5 of it
     separation, mean matched correlation           0.998      > 0.98  (each > 0.97)
 
 The overall RMS is dominated by the few held-out shots near the mirror direction
@@ -114,6 +116,10 @@ def test_heldout_error_bounds(result):
     assert lv["1d"]["median_shot_relative"] < 0.25
     assert lv["tabular"]["median_shot_relative"] < 0.12
     assert lv["1d"]["relative"] < lv["tabular"]["relative"]
+    # The tree beats a per-texel Lambertian fit to the same training shots.
+    lam = fig["lambert_baseline"]
+    assert lv["1d"]["relative"] < lam["relative"]
+    assert lv["1d"]["median_shot_relative"] < lam["median_shot_relative"] / 5
     # Blender's node tree is the numpy tree, at oblique views too.
     assert lv["1d"]["nodes_vs_numpy_relative"] < 0.02
     assert abs(lv["1d"]["numpy_relight"]["relative"] - lv["1d"]["relative"]) < 0.02

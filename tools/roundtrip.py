@@ -26,6 +26,7 @@ held-out directions, against Cycles renders of the original material (issue 7, i
      (ist_addon.relight), including the tabular level, which no node tree can hold;
    - nodes vs numpy: relative RMS of the node-tree render against the numpy relight of
      the same tree (the Blender side's own error);
+   - for context, the same figures for a per-texel Lambertian fit to the training shots;
    - separation: Pearson correlation of each true mask with the weight map matched to it
      (Hungarian assignment, as tools/accuracy_tree.separation), and their mean.
    Plain RMS (not cosine-weighted): every held-out shot is above the horizon.
@@ -122,6 +123,18 @@ def read_images(capture_dir):
     return cap, [read_pixels(cap.root / e.file).rgb.astype(np.float32) for e in cap.entries]
 
 
+def lambert_baseline(train_cap, train_images, held_cap):
+    """Context for the figures: a per-texel Lambertian fit (albedo per channel, least
+    squares of pixel = albedo / pi * cos(theta_i) over the training shots), evaluated at
+    the held-out shots."""
+    def cosines(cap):
+        return np.array([e.light.vec[2] / np.linalg.norm(e.light.vec) for e in cap.entries])
+    c = cosines(train_cap) / np.pi
+    P = np.stack(train_images).astype(np.float64)                 # (n, H, W, 3)
+    albedo = np.tensordot(c, P, axes=(0, 0)) / float(np.sum(c * c))
+    return [(albedo * (ci / np.pi)).astype(np.float32) for ci in cosines(held_cap)]
+
+
 def numpy_relight(tree, cap, use_tabular=False):
     from ist_addon.relight import relight
     return [relight(tree, e.light, e.view, e.intensity, use_tabular=use_tabular)
@@ -160,7 +173,6 @@ def shoot_tree(tree, plan_file, samples, out_dir, name):
 
 def run(a):
     from ist_addon.acquire.plan import make_plan, save_plan
-    from ist_addon.capture import load_capture
     from ist_addon.decompose import Options, decompose
     from ist_addon.istfile import load_tree, save_tree
     import virtual_gantry as vg
@@ -191,9 +203,11 @@ def run(a):
         ref_cap, ref = read_images(work / "reference")
         times["reference"] = time.time() - t
         truth = load_truth(work / "capture")
-        cap = load_capture(work / "capture")
+        cap, train_images = read_images(work / "capture")
 
-        figures = {"levels": {}}
+        figures = {"levels": {}, "lambert_baseline": compare(
+            lambert_baseline(cap, train_images, ref_cap), ref)}
+        del train_images
         for lv in a.levels:
             t = time.time()
             tree = decompose(cap, Options(terms=a.terms, levels=lv, seed=a.seed))
@@ -251,6 +265,9 @@ def report(f):
             lines.append(f"  {lv:8s} numpy relight of the same tree: RMS {n['rms']:.5f}  "
                          f"relative {n['relative']:.4f}; nodes vs numpy relative "
                          f"{d['nodes_vs_numpy_relative']:.4f}")
+    b = f["lambert_baseline"]
+    lines.append(f"  baseline per-texel Lambert fit: RMS {b['rms']:.5f}  relative {b['relative']:.4f}"
+                 f"  (median over shots {b['median_shot_relative']:.4f})")
     s = f["separation"]
     lines.append(f"separation (K={s['terms']}): mean r {s['mean']:.3f}; " + ", ".join(
         f"mask {m['mask']} <-> weight {m['weight']}: {m['r']:.3f}" for m in s["per_mask"]))
