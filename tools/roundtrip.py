@@ -51,6 +51,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 from ist_addon.errors import ISTError  # noqa: E402
+from node_groups.leaves import NodeBuildError  # noqa: E402  (numpy only, no bpy)
 
 
 class RoundTripError(ISTError):
@@ -299,7 +300,7 @@ def main(argv=None):
             from ist_addon.acquire.atomic import write_json_atomic
             Path(a.json).absolute().parent.mkdir(parents=True, exist_ok=True)
             write_json_atomic(Path(a.json), figures)
-    except (ISTError, ValueError) as exc:      # node_groups' NodeBuildError is a ValueError
+    except (ISTError, NodeBuildError) as exc:
         print(f"roundtrip: {exc}", file=sys.stderr)
         return 2
     print(report(figures))
