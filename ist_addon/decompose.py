@@ -514,7 +514,8 @@ def alternate(capture, opts, grid, n_rows, normals, tangents, obs, progress):
 
     def score(f, B):
         lv = opts.levels
-        model = refine.GrayModel(f.levels[lv], f.weights, idx, use_tabular=lv == "tabular")
+        model = refine.GrayModel(f.levels[lv], f.weights, idx, use_tabular=lv == "tabular",
+                                 grid_leaf=f.levels["tabular"][0].tabular)
         return model, refine.rms(refine.costs(model, obs, B), obs)
 
     def to_maps(B):

@@ -13,7 +13,7 @@ from ist_addon.normals import angular_error, refine, tangent_error
 from ist_addon.normals import synthetic as S
 from ist_addon.normals import ward as WD
 from ist_addon.synth import make_capture
-from ist_addon.tree import Basis, Leaf
+from ist_addon.tree import Basis, Leaf, Term
 
 
 def _true_basis(grid, rho_d, rho_s, ax, ay):
@@ -95,3 +95,24 @@ def test_zero_iterations_keeps_the_ward_frames(embossed):
 def test_bad_normal_options_are_refused(bad):
     with pytest.raises(ISTError):
         Options(**bad).checked()
+
+
+def test_factored_bases_are_baked_exactly_onto_the_grid():
+    """A 1D-level basis (products of curves on the grid's knots) baked into one table
+    predicts what evaluating every leaf does; an off-knot leaf is not baked."""
+    grid = IsoGrid()
+    coords, names = _axes(grid)
+    rng = np.random.default_rng(2)
+    leaves = [Leaf((a,), (c,), rng.uniform(0.1, 1.0, (len(c), 1))) for a, c in zip(names, coords)]
+    tab = Leaf(names, coords, np.ones(grid.shape + (1,)), role="tabular")
+    basis = Basis([Term(leaves)], tabular=tab)
+    model = refine.GrayModel([basis], np.ones((1, 2, 2, 1), np.float32), np.arange(4))
+    assert model.table is not None
+    wi, wo = S.gantry_directions(400, rng)
+    wi_l = np.broadcast_to(wi, (4,) + wi.shape)
+    c = refine.half_diff_coords(wi_l, np.broadcast_to(wo, wi_l.shape))
+    slow = np.mean(refine.eval_basis(basis, c), axis=-1)
+    assert np.abs(model.rho(c)[..., 0] - slow).max() < 1e-6 * np.abs(slow).max()
+    off = Leaf((names[0],), (coords[0] * 0.99,), leaves[0].values)
+    assert refine.GrayModel([Basis([Term([off])], tabular=tab)], np.ones((1, 2, 2, 1)),
+                            np.arange(4)).table is None

@@ -65,20 +65,26 @@ class GrayModel:
     """sum_k W[p, k] rho_k on the gray signal, for the Observations' texels `index`.
 
     bases: the K Basis of one level of the tree (use_tabular: their tabular leaves,
-    stacked into one (..., K) table so the interpolation weights are shared);
+    stacked into one (..., K) table so the interpolation weights are shared; the 2D/1D
+    levels are baked onto the grid of `grid_leaf`, default their own tabular leaf, when
+    their leaves sit on its knots, which is exact);
     weights: the tree's (K, H, W, C) weight maps.  Colour on the BRDFs (C = 1): W_k
     times the channel mean of rho_k; colour on the weights (gray rho_k): the channel
     mean of W_k times rho_k."""
 
-    def __init__(self, bases, weights, index, use_tabular=False):
+    def __init__(self, bases, weights, index, use_tabular=False, grid_leaf=None):
         K = len(bases)
         Wf = np.asarray(weights, np.float64).reshape(K, -1, weights.shape[-1])[:, index]
         self.W = np.ascontiguousarray(Wf.mean(axis=-1).T)                # (N, K)
         self.bases, self.table = bases, None
+        tab = [b.tabular for b in bases]
         if use_tabular:
-            tab = [b.tabular for b in bases]
             vals = np.stack([np.asarray(l.values, np.float64).mean(axis=-1) for l in tab], -1)
             self.table = Leaf(tab[0].axes, tab[0].coords, vals, role="tabular")
+            return
+        grid_leaf = grid_leaf if grid_leaf is not None else tab[0]
+        if grid_leaf is not None and all(_on_knots(b, grid_leaf) for b in bases):
+            self.table = _bake(bases, grid_leaf)
 
     def rho(self, coords):
         """(..., K) gray basis values at Rusinkiewicz coordinates."""
@@ -93,6 +99,24 @@ class GrayModel:
         f = np.maximum(np.einsum("nmk,nk->nm", rho, self.W[rows]), 0.0)
         ci = wi_l[..., 2].astype(np.float64)
         return np.where((ci > 0) & (wo_l[..., 2] > 0), f * ci, 0.0)
+
+
+def _on_knots(basis, grid_leaf):
+    """True when every leaf of the basis is linear and sampled on grid_leaf's knots: a
+    product of such leaves is then exactly multilinear on the grid (so can be baked)."""
+    knots = dict(zip(grid_leaf.axes, grid_leaf.coords))
+    return all(leaf.space == "linear" and ax in knots and np.array_equal(c, knots[ax])
+               for term in basis.terms for leaf in term.leaves
+               for ax, c in zip(leaf.axes, leaf.coords))
+
+
+def _bake(bases, grid_leaf):
+    """One (..., K) gray table of the factored bases on the tabular grid: one lookup per
+    prediction instead of one per leaf (exact, see _on_knots)."""
+    mesh = np.meshgrid(*grid_leaf.coords, indexing="ij")
+    coords = dict(zip(grid_leaf.axes, mesh))
+    vals = np.stack([np.mean(eval_basis(b, coords), axis=-1) for b in bases], -1)
+    return Leaf(grid_leaf.axes, grid_leaf.coords, vals, role="tabular")
 
 
 def _cost(I, Y, w):
