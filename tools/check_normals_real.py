@@ -8,7 +8,8 @@ Prints the mean angular error (degrees) against Normal_gt.mat inside the mask of
 with the darkest / brightest fractions of each pixel dropped; and as the benchmark's
 baseline does it: luminance gray, all images, clipped values kept), (b) the published
 baseline_lambertian_Normal_l2.mat (Normal_L2) if present, and (c) the per-pixel Ward +
-Lambert fit with free frame (ist_addon.normals.fit_ward), with its run time.
+Lambert fit with free frame (ist_addon.normals.fit_ward), with its run time, and with
+--decompose (d) the normals of the tree decompose makes (Ward init + Section 5 alternation).
 
 Data: Shi et al., "A Benchmark Dataset and Evaluation for Non-Lambertian and
 Uncalibrated Photometric Stereo", CVPR 2016 (research use).  Nothing is copied.
@@ -129,6 +130,26 @@ def run_check(data, subsample=0, seed=0, trim=(0.2, 0.1), fit_kwargs=None, log=p
     return out
 
 
+def decompose_check(data, iterations, log=print):
+    """The whole pipeline (decompose, normals auto: on for DiLiGenT, with the Section 5
+    alternation): the tree's normals against Normal_gt, the error trace and the time."""
+    from ist_addon.decompose import Options, decompose
+    data = Path(data)
+    cap = load_capture(data)
+    g = _load_mat(data / "Normal_gt.mat", "Normal_gt").reshape(-1, 3)
+    inside = cap.mask.reshape(-1) > 0
+    t0 = time.perf_counter()
+    tree = decompose(cap, Options(normal_iterations=iterations))
+    seconds = time.perf_counter() - t0
+    e = np.degrees(angular_error(tree.normals.reshape(-1, 3)[inside], g[inside]))
+    rec = tree.errors["normals"]
+    log(f"(d) decompose (K={tree.n_terms}, {iterations} normal iteration(s) allowed): tree normals "
+        f"mean {e.mean():.2f} deg, median {np.median(e):.2f}; alternation ran {rec['iterations']}, "
+        f"kept state {rec['kept']}, error trace "
+        + " -> ".join(f"{x:.5g}" for x in rec["trace"]) + f"; {seconds:.0f} s")
+    return {"decompose": float(e.mean()), "decompose_seconds": seconds, "normals_record": rec}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="DiLiGenT object folder (e.g. diligent-ball)")
@@ -139,9 +160,14 @@ def main(argv=None):
     ap.add_argument("--trim-bright", type=float, default=0.1)
     ap.add_argument("--max-ward-error", type=float, default=None,
                     help="exit with status 1 if the Ward fit's mean error (deg) exceeds this")
+    ap.add_argument("--decompose", action="store_true",
+                    help="also run decompose on the capture and score the tree's normals")
+    ap.add_argument("--normal-iterations", type=int, default=3)
     a = ap.parse_args(argv)
     try:
         out = run_check(a.data, a.subsample, a.seed, (a.trim_dark, a.trim_bright))
+        if a.decompose:
+            out.update(decompose_check(a.data, a.normal_iterations))
     except ISTError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
