@@ -53,7 +53,9 @@ def core_python_paths():
 
 def core_command(capture, out, opts):
     """(argv, cwd, env) for the core's decompose command under Blender's Python."""
-    argv = jobmod.decompose_argv(sys.executable, capture, out, **{k: opts[k] for k in DECOMPOSE_KEYS})
+    # options missing from opts take the core's defaults (decompose_argv's)
+    argv = jobmod.decompose_argv(sys.executable, capture, out,
+                                 **{k: opts[k] for k in DECOMPOSE_KEYS if k in opts})
     return argv, extension_dir(), jobmod.child_env(core_python_paths())
 
 
@@ -146,7 +148,7 @@ def load_and_build(context, tree_path, name, settings):
 
 
 def run_key(capture, settings):
-    return (os.path.abspath(bpy.path.abspath(capture)),) + tuple(settings[k] for k in DECOMPOSE_KEYS)
+    return (os.path.abspath(bpy.path.abspath(capture)),) + tuple(settings.get(k) for k in DECOMPOSE_KEYS)
 
 
 def user_error(exc):
@@ -179,11 +181,11 @@ class DecomposeSession:
             raise FileNotFoundError(f"{self.capture}: capture not found")
         self.workdir = tempfile.mkdtemp(prefix="ist-job-")
         self.out = os.path.join(self.workdir, self.name + ".ist")
-        argv, cwd, env = core_command(self.capture, self.out, self.settings)
-        self.job = jobmod.Job(argv, cwd=cwd, env=env)
         try:
+            argv, cwd, env = core_command(self.capture, self.out, self.settings)
+            self.job = jobmod.Job(argv, cwd=cwd, env=env)
             self.job.start()
-        except OSError:
+        except BaseException:               # nothing left behind in TMPDIR
             self.cleanup()
             raise
         ACTIVE.append(self)

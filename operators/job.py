@@ -34,12 +34,15 @@ TAIL_LINES = 12
 
 
 def decompose_argv(python, capture, out, terms=0, levels="1d", color_on="brdf", curves="rgb",
-                   lam=100.0, mu=10.0, seed=0):
+                   lam=100.0, mu=10.0, seed=0, grid="isotropic", normals="auto",
+                   normal_iterations=3, tangent_axis="wide"):
     """The core's command line; terms 0 means 'auto'."""
     return [python, "-m", "ist_addon", "decompose", os.fspath(capture), "-o", os.fspath(out),
             "--terms", str(terms) if terms > 0 else "auto", "--levels", levels,
             "--color-on", color_on, "--curves", curves, "--lam", repr(float(lam)),
-            "--mu", repr(float(mu)), "--seed", str(int(seed)), "--progress", "json"]
+            "--mu", repr(float(mu)), "--seed", str(int(seed)), "--grid", grid,
+            "--normals", normals, "--normal-iterations", str(int(normal_iterations)),
+            "--tangent-axis", tangent_axis, "--progress", "json"]
 
 
 def capture_argv(python, port, plan, out, trigger_cmd, incoming, baud=115200, axis_map=None,

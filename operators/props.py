@@ -18,9 +18,19 @@ LEVELS = (("1d", "1D curves", "Deepest level: editable RGB Curves (default)"),
 COLOR_ON = (("brdf", "BRDF", "Colour lives in the basis BRDFs; weight maps are scalar"),
             ("weights", "Weights", "Colour lives in the weight maps"))
 CURVES = (("rgb", "RGB", "Curves in RGB"), ("hsv", "HSV", "Curves in HSV"))
+GRIDS = (("isotropic", "Isotropic", "theta_h x theta_d x phi_d grid; trees go down to 1D curves"),
+         ("anisotropic", "Anisotropic", "Parabolic map of the half vector (brushed or woven "
+                                        "materials); trees stop at 2D maps"))
+NORMALS = (("auto", "Auto", "Per-texel normal and tangent maps when the sample is not planar"),
+           ("on", "On", "Estimate a normal and tangent per texel (embossed or curved samples)"),
+           ("off", "Off", "Flat sample: one frame for every texel"))
+TANGENT_AXIS = (("wide", "Wide Lobe Axis", "Tangent along the wider axis of the highlight"),
+                ("narrow", "Narrow Lobe Axis", "Tangent along the narrower axis (brushed metal: "
+                                               "the brushing direction)"))
 
 # Names shared with import_ops.IST_OT_import_capture (copied option by option).
-DECOMPOSE_KEYS = ("terms", "levels", "color_on", "curves", "lam", "mu", "seed")
+DECOMPOSE_KEYS = ("terms", "levels", "color_on", "curves", "lam", "mu", "seed", "grid", "normals",
+                  "normal_iterations", "tangent_axis")
 SETTINGS_KEYS = DECOMPOSE_KEYS + ("pack_images", "size_m", "use_selected")
 
 
@@ -37,6 +47,13 @@ def decompose_props():
         "mu": FloatProperty(name="Sum to One (mu)", default=10.0, min=0.0, soft_max=1000.0,
                             description="Weights-sum-to-one weight, in units of var(V)"),
         "seed": IntProperty(name="Seed", default=0, min=0),
+        "grid": EnumProperty(name="BRDF Grid", items=GRIDS, default="isotropic"),
+        "normals": EnumProperty(name="Normal Maps", items=NORMALS, default="auto",
+                                description="Per-texel frames (Tree 3, Section 5)"),
+        "normal_iterations": IntProperty(name="Normal Iterations", default=3, min=0, max=20,
+                                         description="Section 5 refinements of the frames against "
+                                                     "the factored bases; 0 = the Ward fit's frames"),
+        "tangent_axis": EnumProperty(name="Tangent Axis", items=TANGENT_AXIS, default="wide"),
         "pack_images": BoolProperty(name="Pack Images", default=False,
                                     description="Pack the textures into the .blend instead of saving "
                                                 "EXR files beside it (always packed while the .blend is unsaved)"),

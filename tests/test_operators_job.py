@@ -162,6 +162,20 @@ def test_decompose_argv_is_accepted_by_the_core_parser():
     assert (a.capture, a.out, a.terms, a.levels, a.color_on, a.curves, a.lam, a.mu, a.seed, a.progress) == \
         ("/c/capture.json", "/o/x.ist", "auto", "2d", "weights", "hsv", 3.5, 0.25, 7, "json")
     assert build_parser("decompose").parse_args(jobmod.decompose_argv("p", "c", "o", terms=3)[3:]).terms == "3"
+    a = build_parser("decompose").parse_args(jobmod.decompose_argv(
+        "p", "c", "o", grid="anisotropic", normals="on", normal_iterations=0, tangent_axis="narrow")[3:])
+    assert (a.grid, a.normals, a.normal_iterations, a.tangent_axis) == ("anisotropic", "on", 0, "narrow")
+
+
+def test_decompose_argv_defaults_are_the_cores():
+    """The panel's defaults (decompose_argv's) are the core's Options defaults."""
+    import inspect
+    from ist_addon.decompose import Options
+    sig = inspect.signature(jobmod.decompose_argv).parameters
+    core = Options()
+    for k in ("levels", "color_on", "curves", "lam", "mu", "seed", "grid", "normals",
+              "normal_iterations", "tangent_axis"):
+        assert sig[k].default == getattr(core, k), k
 
 
 def test_child_env_puts_paths_first_without_duplicates():
