@@ -47,7 +47,9 @@ def test_refinement_recovers_perturbed_frames_given_the_true_bases(grid, materia
     model = refine.GrayModel([basis], weights, obs.index, use_tabular=True)
     B_true = WD.frames_from(n.reshape(-1, 3), t.reshape(-1, 3))
     B0 = _perturb(B_true, 4.0, rng, n_angles)
-    B1, c0, c1, steps = refine.refine_frames(model, obs, B0, n_angles=n_angles, steps=32)
+    B1, c0, c1, steps = refine.refine_frames(model, obs, B0, n_angles=n_angles, steps=32, chunk=9)
+    B1s, _, c1s, _ = refine.refine_frames(model, obs, B0, n_angles=n_angles, steps=32, chunk=9, workers=1)
+    assert np.array_equal(B1, B1s) and np.array_equal(c1, c1s)      # threads change nothing
     e0 = np.degrees(angular_error(B0[:, :, 2], B_true[:, :, 2])).mean()
     e1 = np.degrees(angular_error(B1[:, :, 2], B_true[:, :, 2])).mean()
     assert np.all(c1 <= c0) and np.all(steps >= 1)

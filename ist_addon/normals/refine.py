@@ -20,6 +20,8 @@ never exceeds the starting one.  All texels of a chunk iterate together.
 The trace the alternation reports is `rms`: sqrt(sum_pm w (Y - I')^2 / sum_pm w).
 """
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,13 +126,36 @@ def _cost(I, Y, w):
     return np.einsum("nm,nm->n", w * r, r)
 
 
+def _chunks(N, chunk, fn, progress=None, workers=None):
+    """fn(slice) over texel chunks, on a thread per CPU (numpy releases the GIL in the
+    heavy loops); progress(done, N) in order."""
+    slices = [slice(s, min(s + chunk, N)) for s in range(0, N, chunk)]
+    workers = min(os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
+    done = 0
+    if workers == 1 or len(slices) <= 1:
+        results = map(fn, slices)
+    else:
+        pool = ThreadPoolExecutor(max_workers=workers)
+        results = pool.map(fn, slices)
+    try:
+        for sl in slices:
+            next(results)
+            done += sl.stop - sl.start
+            if progress is not None:
+                progress(done, N)
+    finally:
+        if workers > 1 and len(slices) > 1:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 def costs(model, obs, B, chunk=1024):
     """(N,) weighted squared residual of every texel in frames B (N,3,3)."""
     out = np.zeros(len(B))
-    for s in range(0, len(B), chunk):
-        sl = slice(s, min(s + chunk, len(B)))
+
+    def one(sl):
         wi, wo = obs.directions(sl)
         out[sl] = _cost(model.predict(B[sl], wi, wo, sl), obs.Y[sl], obs.w[sl])
+    _chunks(len(B), chunk, one)
     return out
 
 
@@ -201,9 +226,11 @@ def refine_chunk(model, B, wi, wo, Y, w, rows, n_angles=2, steps=4, tol=1e-4, la
     return B, cost0, cost, accepted
 
 
-def refine_frames(model, obs, B, n_angles=2, steps=4, tol=1e-4, chunk=1024, progress=None):
+def refine_frames(model, obs, B, n_angles=2, steps=4, tol=1e-4, chunk=1024, progress=None,
+                  workers=None):
     """Refine every texel's frame (Section 5, step 3).  B (N,3,3) at the Observations'
-    texels; n_angles 2 (normal only, isotropic bases) or 3 (normal and tangent).
+    texels; n_angles 2 (normal only, isotropic bases) or 3 (normal and tangent); chunks run
+    on `workers` threads (default one per CPU; the result does not depend on it).
     Returns (B, cost before (N,), cost after (N,), accepted steps (N,))."""
     if n_angles not in (2, 3):
         raise ValueError(f"n_angles must be 2 or 3, got {n_angles!r}")
@@ -211,13 +238,12 @@ def refine_frames(model, obs, B, n_angles=2, steps=4, tol=1e-4, chunk=1024, prog
     out_B = np.array(B, dtype=np.float64)
     c0, c1 = np.zeros(N), np.zeros(N)
     acc = np.zeros(N, dtype=np.int32)
-    for s in range(0, N, chunk):
-        sl = slice(s, min(s + chunk, N))
+
+    def one(sl):
         wi, wo = obs.directions(sl)
         out_B[sl], c0[sl], c1[sl], acc[sl] = refine_chunk(
             model, out_B[sl], wi, wo, obs.Y[sl], obs.w[sl], sl, n_angles, steps, tol)
-        if progress is not None:
-            progress(sl.stop, N)
+    _chunks(N, chunk, one, progress, workers)
     return out_B, c0, c1, acc
 
 
