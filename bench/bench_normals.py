@@ -26,24 +26,18 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench_cache import CACHE, cached_synth  # noqa: E402
+
 SIZE, N_IMAGES, SEED = 256, 400, 0
 REPEATS = int(os.environ.get("IST_BENCH_REPEATS", "1"))
 ITERATIONS = int(os.environ.get("IST_BENCH_NORMAL_ITERATIONS", "3"))
 BASELINE_TEXELS = int(os.environ.get("IST_BENCH_BASELINE_TEXELS", "64"))
-CACHE = Path(os.environ.get("IST_BENCH_CACHE", ROOT / "build" / "bench_cache"))
 CAPTURE = CACHE / f"normals-{SIZE}-{N_IMAGES}-s{SEED}"
 
 
 def ensure_capture():
-    if (CAPTURE / "capture.json").is_file():
-        print(f"capture: cached {CAPTURE}")
-        return
-    from ist_addon.synth import make_capture
-    CACHE.mkdir(parents=True, exist_ok=True)
-    t = time.perf_counter()
-    make_capture(CAPTURE, preset="demo", size=(SIZE, SIZE), n_images=N_IMAGES, normals=True,
-                 seed=SEED, force=True)
-    print(f"capture: wrote {CAPTURE} in {time.perf_counter() - t:.1f} s")
+    cached_synth(CAPTURE, preset="demo", size=(SIZE, SIZE), n_images=N_IMAGES, normals=True,
+                 seed=SEED)
 
 
 class StageClock:

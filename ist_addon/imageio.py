@@ -65,15 +65,21 @@ class ImageData:
     linear_ok: bool = True  # float images: every colour value finite and >= 0
 
 
-@contextlib.contextmanager
 def _quiet_stderr():
     """Silence C libraries (libpng, OpenEXR) that print to fd 2; OIIO's error text is kept."""
+    return quiet_fd(sys.stderr)
+
+
+@contextlib.contextmanager
+def quiet_fd(stream):
+    """Point the file descriptor under `stream` at /dev/null for the block (C code writes
+    there directly); a stream without one is left alone."""
     try:
-        fd = sys.stderr.fileno()
+        fd = stream.fileno()
     except (AttributeError, OSError, ValueError):
         yield
         return
-    sys.stderr.flush()
+    stream.flush()
     saved = os.dup(fd)
     devnull = os.open(os.devnull, os.O_WRONLY)
     try:

@@ -268,30 +268,28 @@ class IST_PT_shader(bpy.types.Panel):
         draw_ist(self.layout, context)
 
 
-class IST_PT_capture_view3d(bpy.types.Panel):
+class _CaptureSection:
+    """The Capture sub-panel; each subclass puts it under one space's IST panel."""
+
     bl_label = "Capture"
+    bl_region_type = "UI"
+    bl_category = "IST"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        draw_capture(self.layout, context)
+
+
+class IST_PT_capture_view3d(_CaptureSection, bpy.types.Panel):
     bl_idname = "IST_PT_capture_view3d"
     bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "IST"
     bl_parent_id = "IST_PT_view3d"
-    bl_options = {"DEFAULT_CLOSED"}
-
-    def draw(self, context):
-        draw_capture(self.layout, context)
 
 
-class IST_PT_capture_shader(bpy.types.Panel):
-    bl_label = "Capture"
+class IST_PT_capture_shader(_CaptureSection, bpy.types.Panel):
     bl_idname = "IST_PT_capture_shader"
     bl_space_type = "NODE_EDITOR"
-    bl_region_type = "UI"
-    bl_category = "IST"
     bl_parent_id = "IST_PT_shader"
-    bl_options = {"DEFAULT_CLOSED"}
-
-    def draw(self, context):
-        draw_capture(self.layout, context)
 
 
 classes = (IST_PT_view3d, IST_PT_shader, IST_PT_capture_view3d, IST_PT_capture_shader)

@@ -55,6 +55,17 @@ def write_exr(path, pixels):
     out.close()
 
 
+def read_exr(path):
+    """The float pixels (H, W, C) of an image write_exr (or the camera) made."""
+    import OpenImageIO as oiio
+    inp = oiio.ImageInput.open(str(path))
+    assert inp is not None, oiio.geterror()
+    try:
+        return inp.read_image(format="float")
+    finally:
+        inp.close()
+
+
 class GrblSim:
     def __init__(self, incoming, axes="XYZA", speed=3000.0, min_move_time=0.03,
                  homing_time=0.05, require_homing=True, trigger_outputs=("M8", "M62 P0", "M64 P0"),

@@ -11,10 +11,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 import pytest
 
-from grbl_sim import GrblSim, write_exr
+from grbl_sim import GrblSim, read_exr, write_exr
 from ist_addon.acquire import capture_cmd
 from ist_addon.acquire.axes import DEFAULT_MAP, AxisMap
 from ist_addon.acquire.plan import load_plan, make_plan
@@ -63,15 +62,6 @@ def shots_done(rig):
     return [e["shot"] for e in manifest(rig)["images"]]
 
 
-def read_pixels(path):
-    inp = oiio.ImageInput.open(str(path))
-    assert inp is not None, oiio.geterror()
-    try:
-        return inp.read_image(format="float")
-    finally:
-        inp.close()
-
-
 def check_v1(man, root):
     """The manifest against CAPTURE_FORMAT.md (ist-capture v1)."""
     assert man["format"] == "ist-capture" and man["version"] == 1 and man["rectified"] is True
@@ -103,7 +93,7 @@ def check_complete(rig):
         s = plan.shots[e["shot"]]
         assert e["light"]["direction"] == pytest.approx(list(s.light))
         assert e["view"]["direction"] == pytest.approx(list(s.view))
-        px = read_pixels(rig["out"] / e["file"])
+        px = read_exr(rig["out"] / e["file"])
         pos = amap.positions(s)
         assert px[0, 0] == pytest.approx([pos[a] for a in "XYZA"], abs=2e-3), e
     assert man["acquire"]["complete"] is True and man["acquire"]["plan_sha256"] == plan.sha256
@@ -321,7 +311,7 @@ def test_shell_trigger_tethering_tool(rig):
     man = manifest(rig)
     assert [e["shot"] for e in man["images"]] == list(range(6))
     for e in man["images"]:
-        assert read_pixels(rig["out"] / e["file"])[0, 0, 0] == e["shot"]
+        assert read_exr(rig["out"] / e["file"])[0, 0, 0] == e["shot"]
 
 
 def test_cancel_with_ctrl_c_holds_and_resets_then_resume(rig):

@@ -19,10 +19,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 import pytest
 
-from grbl_sim import GrblSim
+from grbl_sim import GrblSim, read_exr
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.blender
@@ -333,15 +332,6 @@ def _ok(part):
     return part
 
 
-def _pixels(path):
-    inp = oiio.ImageInput.open(str(path))
-    assert inp is not None, oiio.geterror()
-    try:
-        return inp.read_image(format="float")
-    finally:
-        inp.close()
-
-
 def _check_capture(out_dir, plan_path):
     """Every shot exactly once, capture.json complete, and it loads with the core's reader."""
     from ist_addon.acquire.plan import load_plan
@@ -504,7 +494,7 @@ def test_start_in_background_mode_makes_a_complete_capture_that_imports(run):
     assert f["folder"] == {"ok": True, "done": 6, "shots": 6, "complete": True}
     man = _check_capture(run["_params"]["out"]["full"], run["_params"]["plan"])
     for e in man["images"]:            # the shell camera wrote the shot index into its photo
-        assert _pixels(Path(run["_params"]["out"]["full"]) / e["file"])[0, 0, 0] == e["shot"]
+        assert read_exr(Path(run["_params"]["out"]["full"]) / e["file"])[0, 0, 0] == e["shot"]
     assert f["import_target"] == run["_params"]["out"]["full"]
     assert f["import"] == [["FINISHED"], None] and f["new_materials"] == ["IST cap_full"]
     sim = run["_sims"]["full"]

@@ -37,7 +37,6 @@ build_procedural make the default sample.
 """
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -65,6 +64,7 @@ MATERIALS = [
 
 
 from ist_addon.errors import ISTError  # noqa: E402
+from ist_addon.imageio import quiet_fd  # noqa: E402
 
 
 class VirtualGantryError(ISTError):
@@ -325,24 +325,9 @@ def camera_coords(scene, cam_obj, P):
     return uv.reshape(P.shape[:-1] + (2,))
 
 
-@contextlib.contextmanager
 def quiet_stdout():
     """Silence fd 1 (Blender prints "Saved: ..." for every render there); stderr stays."""
-    try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(fd)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, fd)
-        yield
-    finally:
-        os.dup2(saved, fd)
-        os.close(saved)
-        os.close(devnull)
+    return quiet_fd(sys.stdout)
 
 
 def render_float(scene, path):

@@ -24,13 +24,12 @@ Method (all texels of a chunk iterate together; no per-texel Python loop):
   non-negative least-squares problem per texel (closed form).
 """
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
 
+from ..threads import map_chunks
 from . import ward as W
 from .lambert import lambertian_normals
 from .samples import unflatten
@@ -400,7 +399,6 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
     rho_s = np.zeros((N, C))
     psis = np.arange(psi_starts) * np.pi / max(psi_starts, 1)
     run = dict(iterations=start_iterations, tol=tol, dtype=dtype)
-    slices = [slice(s, min(s + chunk, N)) for s in range(0, N, chunk)]
 
     def one(sl):
         res = _fit_chunk(samples, sl, Y_all[sl], w_all[sl], n_l[sl], kd_all[sl],
@@ -409,22 +407,8 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
                          None if use is None else use[sl])
         (out_B[sl], out_theta[sl], out_cost[sl], out_it[sl], out_conv[sl], out_start[sl],
          rho_d[sl], rho_s[sl]) = res
-        return sl
 
-    workers = min(os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
-    done = 0
-    if workers == 1 or len(slices) == 1:
-        for sl in slices:
-            one(sl)
-            done += sl.stop - sl.start
-            if progress is not None:
-                progress(done, N)
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            for sl in pool.map(one, slices):
-                done += sl.stop - sl.start
-                if progress is not None:
-                    progress(done, N)
+    map_chunks(one, N, chunk, progress, workers)
     n_conf = np.maximum(w_all.sum(axis=1), 1.0)
     return WardFit(frames=out_B, rho_d=rho_d, rho_s=rho_s, alpha_x=np.exp(out_theta[:, 2]),
                    alpha_y=np.exp(out_theta[:, 3]), rms=np.sqrt(out_cost / n_conf),

@@ -20,13 +20,12 @@ never exceeds the starting one.  All texels of a chunk iterate together.
 The trace the alternation reports is `rms`: sqrt(sum_pm w (Y - I')^2 / sum_pm w).
 """
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..evaluate import eval_basis, eval_leaf, half_diff_coords
+from ..threads import map_chunks
 from ..tree import Leaf
 from . import ward as WD
 
@@ -126,28 +125,6 @@ def _cost(I, Y, w):
     return np.einsum("nm,nm->n", w * r, r)
 
 
-def _chunks(N, chunk, fn, progress=None, workers=None):
-    """fn(slice) over texel chunks, on a thread per CPU (numpy releases the GIL in the
-    heavy loops); progress(done, N) in order."""
-    slices = [slice(s, min(s + chunk, N)) for s in range(0, N, chunk)]
-    workers = min(os.cpu_count() or 1, 8) if workers is None else max(1, int(workers))
-    done = 0
-    if workers == 1 or len(slices) <= 1:
-        results = map(fn, slices)
-    else:
-        pool = ThreadPoolExecutor(max_workers=workers)
-        results = pool.map(fn, slices)
-    try:
-        for sl in slices:
-            next(results)
-            done += sl.stop - sl.start
-            if progress is not None:
-                progress(done, N)
-    finally:
-        if workers > 1 and len(slices) > 1:
-            pool.shutdown(wait=True, cancel_futures=True)
-
-
 def costs(model, obs, B, chunk=1024):
     """(N,) weighted squared residual of every texel in frames B (N,3,3)."""
     out = np.zeros(len(B))
@@ -155,7 +132,7 @@ def costs(model, obs, B, chunk=1024):
     def one(sl):
         wi, wo = obs.directions(sl)
         out[sl] = _cost(model.predict(B[sl], wi, wo, sl), obs.Y[sl], obs.w[sl])
-    _chunks(len(B), chunk, one)
+    map_chunks(one, len(B), chunk)
     return out
 
 
@@ -243,7 +220,7 @@ def refine_frames(model, obs, B, n_angles=2, steps=4, tol=1e-4, chunk=1024, prog
         wi, wo = obs.directions(sl)
         out_B[sl], c0[sl], c1[sl], acc[sl] = refine_chunk(
             model, out_B[sl], wi, wo, obs.Y[sl], obs.w[sl], sl, n_angles, steps, tol)
-    _chunks(N, chunk, one, progress, workers)
+    map_chunks(one, N, chunk, progress, workers)
     return out_B, c0, c1, acc
 
 
