@@ -10,7 +10,6 @@ so a cancelled run leaves nothing behind.
 import sys
 import time
 
-from .errors import ISTError
 from .options import DecomposeOptions
 from .progress import JsonLines, Progress, bar_line, cancel_on_signals, terminal_width
 
@@ -71,6 +70,20 @@ class Reporter:
         if self.mode == "json":
             self.json({"stage": "cancelled", "fraction": None, "message": "cancelled"})
 
+    def run(self, work, message="cancelled: nothing was written"):
+        """(work(), 0), with SIGINT and SIGTERM as a cancel (progress.cancel_on_signals):
+        then (None, 130), after the cancel record and `message` on stderr. The reporter
+        is done() either way."""
+        with cancel_on_signals():
+            try:
+                return work(), 0
+            except KeyboardInterrupt:
+                self.cancelled()
+                print(message, file=sys.stderr)
+                return None, 130
+            finally:
+                self.done()
+
 
 def summary(tree, out, seconds):
     lines = [f"wrote {out}: K={tree.n_terms} terms, level {tree.level}, {seconds:.1f} s"]
@@ -115,19 +128,18 @@ def _run(args):
     opts = DecomposeOptions.from_args(args)      # decompose() validates it
     capture = load_capture(args.capture)
     t0 = time.monotonic()
-    with cancel_on_signals():
-        rep = Reporter(args.progress)
-        try:
-            tree = decompose(capture, opts, progress=rep.progress.sub("decompose"),
-                             capture_hash=capture_hash(capture))
-            rep.progress("save", 0.0, f"writing {out}")
-            save_tree(tree, out)
-            rep.progress("save", 1.0, f"wrote {out}")
-        except KeyboardInterrupt:
-            rep.cancelled()
-            print("cancelled: nothing was written", file=sys.stderr)
-            return 130
-        finally:
-            rep.done()
+    rep = Reporter(args.progress)
+
+    def work():
+        tree = decompose(capture, opts, progress=rep.progress.sub("decompose"),
+                         capture_hash=capture_hash(capture))
+        rep.progress("save", 0.0, f"writing {out}")
+        save_tree(tree, out)
+        rep.progress("save", 1.0, f"wrote {out}")
+        return tree
+
+    tree, rc = rep.run(work)
+    if rc:
+        return rc
     print(summary(tree, out, time.monotonic() - t0))
     return 0

@@ -14,7 +14,6 @@ Progress goes to stderr as for decompose (a bar on a terminal, JSON lines, or no
 Ctrl-C or SIGTERM cancels; a bad input ends with one `error:` line and status 2.
 """
 
-import sys
 import time
 
 from .errors import ISTError
@@ -58,20 +57,19 @@ def run(args):
     capture = load_capture(args.capture)
     train, held = split(capture, args.every)
     t0 = time.monotonic()
-    from .progress import cancel_on_signals
-    with cancel_on_signals():
-        rep = Reporter(args.progress, stages=stages(args.oracle, args.lambert))
-        try:
-            models, tree, notes = _models(args, opts, capture, train, held, rep.progress)
-            rep.progress("relight", 0.0, f"relighting {len(held)} held-out images")
-            figures = score(capture, held, models,
-                            progress=lambda d, t: rep.progress("relight", d / t, f"image {d}/{t}"))
-        except KeyboardInterrupt:
-            rep.cancelled()
-            print("cancelled", file=sys.stderr)
-            return 130
-        finally:
-            rep.done()
+    rep = Reporter(args.progress, stages=stages(args.oracle, args.lambert))
+
+    def work():
+        models, tree, notes = _models(args, opts, capture, train, held, rep.progress)
+        rep.progress("relight", 0.0, f"relighting {len(held)} held-out images")
+        figures = score(capture, held, models,
+                        progress=lambda d, t: rep.progress("relight", d / t, f"image {d}/{t}"))
+        return tree, notes, figures
+
+    result, rc = rep.run(work, "cancelled")
+    if rc:
+        return rc
+    tree, notes, figures = result
     doc = {"capture": str(capture.path), "every": args.every, "n_images": capture.n_images,
            "n_train": train.n_images, "n_heldout": len(held), "terms": tree.n_terms,
            "level": tree.level, "seconds": round(time.monotonic() - t0, 2), **notes,

@@ -219,8 +219,10 @@ def _all_true(shape):
 _ALL_TRUE = {}
 
 
-def read_pixels(path, expect_size=None):
+def read_pixels(path, expect_size=None, rows=None):
     """Read one image as ImageData. expect_size=(width, height) is checked before reading.
+    rows=(r0, r1): only those scanlines (OpenImageIO read_scanlines; the same values as
+    the whole image's rows r0..r1-1, and raw_max / linear_ok over them only).
 
     Only the colour channels are decoded (one contiguous channel range when possible),
     half images at their native type and widened exactly to float32 by numpy, which is
@@ -228,7 +230,6 @@ def read_pixels(path, expect_size=None):
     read-only all-True array and `linear_ok` says whether every value is finite and >= 0
     (from one min and one max; check_linear gives the counts when it is False).
     """
-    oiio = oiio_module()
     with _quiet_stderr():
         inp = _open(path)
         try:
@@ -248,13 +249,19 @@ def read_pixels(path, expect_size=None):
                 c0, c1, sel = chans[0], chans[0] + 1, [0, 0, 0]      # gray
             else:
                 c0, c1, sel = 0, h.nchannels, chans
-            pix = inp.read_image(0, 0, c0, c1, fmt)
+            if rows is None:
+                pix, n_rows = inp.read_image(0, 0, c0, c1, fmt), h.height
+            else:
+                r0, r1 = int(rows[0]), int(rows[1])
+                if not 0 <= r0 < r1 <= h.height:
+                    raise ImageReadError(path, f"rows {r0}..{r1 - 1} outside the image's {h.height} rows")
+                pix, n_rows = inp.read_scanlines(0, 0, r0, r1, 0, c0, c1, fmt), r1 - r0
             if pix is None or inp.has_error:
                 raise ImageReadError(
                     path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror(), path)})")
         finally:
             inp.close()
-    pix = np.asarray(pix).reshape(h.height, h.width, c1 - c0)
+    pix = np.asarray(pix).reshape(n_rows, h.width, c1 - c0)
     if sel is not None:
         pix = np.ascontiguousarray(pix[..., sel])
     linear_ok = True

@@ -105,7 +105,7 @@ def test_glb_parses_back_to_the_maps(exported):
     errs["coat roughness (G)"] = np.abs(cc[..., 1] - maps["coat_roughness"]).max()
     an = _decode(g, ext["KHR_materials_anisotropy"]["anisotropyTexture"]["index"])
     errs["anisotropy strength (B)"] = np.abs(an[..., 2] - maps["anisotropic"]).max()
-    from ist_addon.gltf_export import fold_rotation
+    from ist_addon.pbr.rotation import fold_rotation
     want = fold_rotation(maps["anisotropic_rotation"], tree.normals, tree.tangents) * 2 * np.pi
     got = np.arctan2(2 * an[..., 1] - 1, 2 * an[..., 0] - 1)
     d = np.mod(got - want + np.pi / 2, np.pi) - np.pi / 2          # the lobe's period is pi

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from ..decompose_cmd import Reporter
-from ..progress import Progress, cancel_on_signals
+from ..progress import Progress
 from .register import MAX_RMS_PX
 
 STAGES = (("rectify", 1.0),)
@@ -61,18 +61,12 @@ def run(args):
     from .rectify import rectify, summary
     with claim_output(args.out, kind="folder", force=args.force, replaceable=_is_capture,
                       what="a capture", option="-o"):
-        with cancel_on_signals():
-            rep = RectifyReporter(args.progress)
-            try:
-                res = rectify(args.raw, args.out, texels=args.texels, camera_path=args.camera,
-                              skip_bad=args.skip_bad, force=True, max_rms_px=args.max_rms_px,
-                              progress=rep.progress, target_path=args.target)
-            except KeyboardInterrupt:
-                rep.cancelled()
-                print("cancelled: nothing was written", file=sys.stderr)
-                return 130
-            finally:
-                rep.done()
+        rep = RectifyReporter(args.progress)
+        res, rc = rep.run(lambda: rectify(
+            args.raw, args.out, texels=args.texels, camera_path=args.camera, skip_bad=args.skip_bad,
+            force=True, max_rms_px=args.max_rms_px, progress=rep.progress, target_path=args.target))
+        if rc:
+            return rc
     print(summary(res, args.out))
     for i, m in res.skipped:
         print(f"  left out entry {i}: {m}")
