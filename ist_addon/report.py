@@ -11,7 +11,8 @@ the Section 5 normal refinement when tree.errors has it; and, when the capture i
 hand, RMS against the number of terms for SACLS, PCA, NMF and k-means with
 re-projection (as Fig. 8) and for the Ward baselines of Figs. 16-17 (report_ward.py: a
 Ward fit per texel, Ward fits clustered with k-means), all on the same entries of the
-subsampled reflectance matrix of Section 4.4.2 in f_r units.
+subsampled reflectance matrix of Section 4.4.2 in f_r units, beside each method's error
+at cells left out of its fit, and what the SACLS constraints cost and buy (report_terms).
 """
 import json
 import shutil
@@ -59,7 +60,11 @@ COMPARE_ROWS = 4096     # texels (matrix rows) every method is fitted and scored
 RMS_CAPTION = ("RMS of f_r (1/sr), confidence-weighted, on the same entries for every curve: "
                "{rows} texels x {cells} {what} x RGB of the subsampled reflectance matrix "
                "(Section 4.4.2). SACLS, PCA, NMF and k-means fit the column-normalized matrix "
-               "and are scaled back; only SACLS weights its fit by the confidence.")
+               "and are scaled back; only SACLS weights its fit by the confidence. Solid: the "
+               "training RMS, on the cells each method was fitted to; dashed: the held-out RMS, "
+               "at every 4th cell ({held} cells), left out of every fit and predicted on half "
+               "of the texels from bases solved on the other half (a different set of cells, so "
+               "compare the methods within each kind, not the two kinds).")
 WARD_CAPTION = (" The Ward fits (Ward + Lambert with a free frame per texel, Section 5; one "
                 "per texel: a line, as it does not depend on K) use every image of those "
                 "texels and are evaluated at the same cells{phi}; Ward + k-means clusters "
@@ -69,7 +74,10 @@ WARD_CAPTION = (" The Ward fits (Ward + Lambert with a free frame per texel, Sec
 def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, ward=True,
                   progress=None):
     """RMS against K of SACLS, PCA, NMF, k-means re-projection (Fig. 8) and of the Ward
-    baselines of Figs. 16-17 (report_ward), all on the same matrix entries.
+    baselines of Figs. 16-17 (report_ward), all on the same matrix entries; with every
+    method's held-out RMS (report_terms: fitted without every 4th cell, scored there)
+    and SACLS's objective (Section 4.2.2: the residual plus its two penalties), which is
+    what SACLS minimises and falls as terms are added even where the RMS does not.
 
     With a Tree 3 tree's normals (and tangents) the matrix is built in those per-texel
     frames on the isotropic grid, as decompose does; otherwise as decompose's default.
@@ -77,6 +85,7 @@ def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, 
     from .decompose import Options
     from .factor import kmeans_reproject, nmf, pca, sacls
     from .matrix import subsample
+    from .report_terms import dominance, fit_rms, heldout_rms, split_columns
     from .report_ward import column_scale, matrix_rms, ward_curves
     cap = _load(capture_path)
     sub, _ = subsample(cap, n_rows=1, seed=seed, mode="grid" if normals is not None else "auto",
@@ -87,18 +96,30 @@ def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, 
     V, C = sub.V[rows].astype(np.float64), sub.C[rows]
     d = column_scale(V, C)
     Vn = (V / d).astype(np.float32)
+    tr, ho = split_columns(len(sub.cells))
     o = Options()
-    rms = lambda f: matrix_rms((f.W.astype(np.float64) @ f.H) * d, V, C)
-    out = {"K": list(range(1, max_terms + 1)), "sacls": [], "pca": [], "nmf": [], "kmeans": [],
-           "rows": int(len(rows)), "cells": int(len(sub.cells)), "mode": sub.mode,
-           "units": "f_r (1/sr), confidence-weighted RMS"}
+    methods = {"sacls": (lambda X, Cx, K: _sacls_nested(X, Cx, K, o, seed, last), True),
+               "pca": (lambda X, Cx, K: pca(X, K), False),
+               "nmf": (lambda X, Cx, K: nmf(X, K, seed=seed), True),
+               "kmeans": (lambda X, Cx, K: kmeans_reproject(X, K, seed=seed), True)}
+    out = {"K": list(range(1, max_terms + 1)), **{m: [] for m in methods},
+           "heldout": {m: [] for m in methods}, "dominance": {m: [] for m in methods},
+           "sacls_objective": [], "sacls_fit_rms": [],
+           "rows": int(len(rows)), "cells": int(len(sub.cells)), "heldout_cells": int(len(ho) // 3),
+           "mode": sub.mode, "units": "f_r (1/sr), confidence-weighted RMS"}
+    Vt, Ct = np.ascontiguousarray(Vn[:, tr]), np.ascontiguousarray(C[:, tr])
+    last: list = []                # SACLS at K - 1, for _sacls_nested
     for K in out["K"]:
         if progress:
             progress(f"SACLS, PCA, NMF, k-means at K={K} of {max_terms}")
-        out["sacls"].append(rms(sacls(Vn, K, o.lam, o.mu, C=C, seed=seed)))
-        out["pca"].append(rms(pca(Vn, K)))
-        out["nmf"].append(rms(nmf(Vn, K, seed=seed)))
-        out["kmeans"].append(rms(kmeans_reproject(Vn, K, seed=seed)))
+        for name, (fit_k, nonneg) in methods.items():
+            f = fit_k(Vt, Ct, K)
+            out[name].append(matrix_rms((f.W.astype(np.float64) @ f.H) * d[tr], V[:, tr], C[:, tr]))
+            out["heldout"][name].append(heldout_rms(f.W, Vn[:, ho], C[:, ho], d[ho], V[:, ho], nonneg))
+            out["dominance"][name].append(dominance(f.W))
+            if name == "sacls":
+                out["sacls_objective"].append(float(f.objective[-1]))
+                out["sacls_fit_rms"].append(fit_rms(f, Vt, Ct))
     if ward:
         if progress:
             progress("Ward fits per texel and Ward + k-means")
@@ -106,9 +127,27 @@ def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, 
     return out
 
 
+def _sacls_nested(V, C, K, o, seed, last):
+    """SACLS at K from its usual start; when its objective ends above the K - 1 fit's
+    (last[0]), also from that fit with a K-th term of zero weight (a start whose objective
+    is the K - 1 one, which the alternation does not raise), keeping the lower: so the
+    objective never rises with K. last[:] becomes this fit."""
+    from .factor import sacls
+    f = sacls(V, K, o.lam, o.mu, C=C, seed=seed)
+    if last and f.objective[-1] > last[0].objective[-1]:
+        p = last[0]
+        worst = int(np.argmax(np.sum(C * (V - p.W @ p.H) ** 2, axis=1)))
+        W0 = np.hstack([p.W, np.zeros((V.shape[0], 1), np.float32)])
+        H0 = np.vstack([p.H, np.maximum(V[worst], 0.0)[None]])
+        g = sacls(V, K, o.lam, o.mu, C=C, seed=seed, init=(W0, H0))
+        f = g if g.objective[-1] < f.objective[-1] else f
+    last[:] = [f]
+    return f
+
+
 def terms_caption(cmp):
     grid = cmp["mode"] == "grid"
-    text = RMS_CAPTION.format(rows=cmp["rows"], cells=cmp["cells"],
+    text = RMS_CAPTION.format(rows=cmp["rows"], cells=cmp["cells"], held=cmp.get("heldout_cells", "?"),
                               what="grid cells" if grid else "images")
     if "ward_texel" in cmp:
         text += WARD_CAPTION.format(phi=", averaged over 8 phi_h per cell" if grid else "")
@@ -130,8 +169,13 @@ def normals_html(rec, folder):
 
 def _terms_table(cmp):
     names = [n for n in ("sacls", "pca", "nmf", "kmeans", "ward_kmeans") if n in cmp]
-    head = ["K", *names] + (["ward_texel"] if "ward_texel" in cmp else [])
-    rows = [[K, *(f"{cmp[n][i]:.5g}" for n in names)] + ([f"{cmp['ward_texel']:.5g}"] if "ward_texel" in cmp else [])
+    held = [n for n in ("sacls", "pca", "nmf", "kmeans") if n in cmp.get("heldout", {})]
+    extra = [n for n in ("sacls_fit_rms", "sacls_objective") if n in cmp]
+    head = (["K", *names] + (["ward_texel"] if "ward_texel" in cmp else [])
+            + [f"{n} held-out" for n in held] + extra)
+    rows = [[K, *(f"{cmp[n][i]:.5g}" for n in names)]
+            + ([f"{cmp['ward_texel']:.5g}"] if "ward_texel" in cmp else [])
+            + [f"{cmp['heldout'][n][i]:.5g}" for n in held] + [f"{cmp[n][i]:.5g}" for n in extra]
             for i, K in enumerate(cmp["K"])]
     return table(head, rows)
 
@@ -313,14 +357,16 @@ def _terms_part(tree, cap, tmp, max_terms, ward, progress):
     (as Fig. 8) and the Ward baselines (Figs. 16-17); terms.json keeps the figures."""
     cmp = compare_terms(cap, max_terms, normals=tree.normals, tangents=tree.tangents,
                         ward=ward, progress=progress)
+    from .report_terms import findings
     log = terms_plot(cmp, tmp / "terms.png")
     (tmp / "terms.json").write_text(json.dumps(cmp, indent=1))
+    said = findings(cmp, tree.n_terms)
     return ("<h3>SACLS against PCA, NMF, k-means, a Ward fit per texel and "
             "Ward + k-means (Figs. 8, 16-17)</h3>"
             + img("terms.png", "RMS against the number of terms")
             + f'<p class="note">{esc(terms_caption(cmp))}'
             + (" The RMS axis is logarithmic: the values span decades." if log else "")
-            + "</p>" + _terms_table(cmp))
+            + "</p>" + (f"<p>{esc(' '.join(said))}</p>" if said else "") + _terms_table(cmp))
 
 
 def _about_section(tree, out):

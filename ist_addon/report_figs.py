@@ -149,10 +149,15 @@ def terms_plot(cmp, path):
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 3.4))
     allv = []
-    for name, style, label in (("sacls", "o-", "SACLS (this tree's method)"), ("pca", "s--", "PCA"),
-                               ("nmf", "^-.", "NMF"), ("kmeans", "x:", "k-means re-projection")):
-        ax.plot(cmp["K"], cmp[name], style, label=label)
+    held = cmp.get("heldout") or {}
+    for name, marker, label in (("sacls", "o", "SACLS (this tree's method)"), ("pca", "s", "PCA"),
+                                ("nmf", "^", "NMF"), ("kmeans", "x", "k-means re-projection")):
+        line, = ax.plot(cmp["K"], cmp[name], marker + "-", label=label)
         allv += list(cmp[name])
+        if name in held:         # the same colour, dashed, open markers
+            ax.plot(cmp["K"], held[name], marker + "--", color=line.get_color(), mfc="none",
+                    label=f"{label.split(' (')[0]}, held-out")
+            allv += list(held[name])
     if "ward_texel" in cmp:
         ax.axhline(cmp["ward_texel"], color="k", lw=1, ls="--", label="Ward per texel")
         ax.plot(cmp["K"], cmp["ward_kmeans"], "d-", color="#aa3377", label="Ward + k-means")
@@ -163,7 +168,7 @@ def terms_plot(cmp, path):
     ax.set_xticks(cmp["K"])
     ax.set_xlabel("number of terms K (clusters for k-means)")
     ax.set_ylabel("RMS of f_r (1/sr)" + (", log scale" if log else ""))
-    ax.set_title("RMS against terms (Figs. 8, 16-17)", fontsize=9)
+    ax.set_title("RMS against terms (Figs. 8, 16-17): training solid, held-out dashed", fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     _save(fig, path)
