@@ -11,9 +11,9 @@ importer flips v, giving the Blender import's u = (c + 0.5)/W, v = 1 - (r + 0.5)
 
 The material, from pbr/ (pbr/store.py), everything embedded in the binary chunk:
 
-    baseColorTexture           base_color, 8-bit sRGB (glTF's colour textures are sRGB)
-    metallicRoughnessTexture   G roughness, B metallic (linear 8-bit; R = 1, no occlusion)
-    normalTexture              the tree's normal_map.exr (Tree 3), 0.5 n + 0.5, 8-bit: the
+    baseColorTexture           base_color, sRGB (glTF's colour textures are sRGB)
+    metallicRoughnessTexture   G roughness, B metallic (linear; R = 1, no occlusion)
+    normalTexture              the tree's normal_map.exr (Tree 3), 0.5 n + 0.5: the
                                plane's tangent frame is the sample frame and both use the
                                OpenGL convention (green toward the top row)
     KHR_materials_specular     when the fit moves level or tint off Blender's defaults
@@ -31,8 +31,10 @@ The material, from pbr/ (pbr/store.py), everything embedded in the binary chunk:
                                tangent map folded in), B the strength
     KHR_materials_ior          only when the fit's IOR is not glTF's 1.5
 
-Samplers: magFilter NEAREST (the tree's texels, as the Blender import's Closest
-interpolation), minFilter LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE (Blender's EXTEND).
+Samplers: magFilter NEAREST and minFilter NEAREST_MIPMAP_NEAREST (the tree's texels, as
+the Blender import's Closest interpolation: Blender's importer takes Closest only when
+both filters are nearest, and Linear, which blends neighbouring texels, otherwise),
+CLAMP_TO_EDGE (Blender's EXTEND).
 pygltflib (MIT, pure Python) builds and serializes the document: the usual maintained
 glTF library for Python, no native code, and it reads the file back for checking.
 """
@@ -47,9 +49,13 @@ from .errors import ISTError
 from .imageio import linear_to_srgb, read_pixels
 from .pbr.rotation import fold_rotation
 
-NEAREST, LINEAR_MIPMAP_LINEAR, CLAMP = 9728, 9987, 33071
+NEAREST, NEAREST_MIPMAP_NEAREST, CLAMP = 9728, 9984, 33071
 FLOAT, UINT16 = 5126, 5123
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+# Every texture is a 16-bit PNG: at 8 bits the roughness and normal steps alone put a
+# near-mirror render 3.2% off the PBR material (0.15-0.33% at 16 bits; Blender's own
+# exporter also writes 16-bit PNGs for these maps).
+CODE = 65535
 SPEC_TOL = 1e-3            # level / tint this close to (0.5, 1) everywhere: no extension
 
 
@@ -60,8 +66,8 @@ class GLTFExportError(ISTError):
 
 # ---------------------------------------------------------------- textures (numpy)
 
-def _u8(x):
-    return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * 255.0).astype(np.uint8)
+def _u16(x):
+    return np.rint(np.clip(np.asarray(x, np.float64), 0.0, 1.0) * CODE).astype(np.uint16)
 
 
 def _grey(a):
@@ -70,33 +76,33 @@ def _grey(a):
 
 
 def texture_arrays(pbr, normal_colours=None, normals=None, tangents=None):
-    """{texture name: uint8 (H, W, C) image, row 0 on top} and the material's factors
+    """{texture name: uint16 (H, W, C) image, row 0 on top} and the material's factors
     (a dict of the glTF fields that are not textures)."""
     m = pbr.maps
     H, W = m["base_color"].shape[:2]
     one = np.ones((H, W))
     tex, factors = {}, {}
-    tex["base_color"] = _u8(linear_to_srgb(np.clip(m["base_color"], 0, 1)))
-    tex["metallic_roughness"] = _u8(np.stack([one, _grey(m.get("roughness", 0.5 * one)),
+    tex["base_color"] = _u16(linear_to_srgb(np.clip(m["base_color"], 0, 1)))
+    tex["metallic_roughness"] = _u16(np.stack([one, _grey(m.get("roughness", 0.5 * one)),
                                               _grey(m.get("metallic", 0 * one))], -1))
     if normal_colours is not None:
-        tex["normal"] = _u8(normal_colours)
+        tex["normal"] = _u16(normal_colours)
     level = _grey(m.get("specular_ior_level", 0.5 * one))
     tint = np.asarray(m.get("specular_tint", np.ones((H, W, 3))), np.float64)
     if np.abs(level - 0.5).max() > SPEC_TOL or np.abs(tint - 1.0).max() > SPEC_TOL:
         colour = tint * np.maximum(2.0 * level, 1.0)[..., None]
         peak = float(max(colour.max(), 1e-6))
         a = np.minimum(2.0 * level, 1.0)[..., None]
-        tex["specular"] = _u8(np.concatenate([a, a, a, a], -1))     # data: A (grey RGB)
-        tex["specular_color"] = _u8(linear_to_srgb(np.clip(colour / peak, 0, 1)))
+        tex["specular"] = _u16(np.concatenate([a, a, a, a], -1))     # data: A (grey RGB)
+        tex["specular_color"] = _u16(linear_to_srgb(np.clip(colour / peak, 0, 1)))
         factors["specular_color"] = [peak] * 3
     if "coat_weight" in m:
-        tex["clearcoat"] = _u8(np.stack([_grey(m["coat_weight"]),
+        tex["clearcoat"] = _u16(np.stack([_grey(m["coat_weight"]),
                                          _grey(m.get("coat_roughness", 0.03 * one)), 0 * one], -1))
     if "anisotropic" in m:
         rot = fold_rotation(_grey(m.get("anisotropic_rotation", 0 * one)), normals, tangents)
         a = 2 * np.pi * rot.astype(np.float64)
-        tex["anisotropy"] = _u8(np.stack([0.5 * np.cos(a) + 0.5, 0.5 * np.sin(a) + 0.5,
+        tex["anisotropy"] = _u16(np.stack([0.5 * np.cos(a) + 0.5, 0.5 * np.sin(a) + 0.5,
                                           _grey(m["anisotropic"])], -1))
     ior = float(pbr.params.get("fixed", {}).get("ior", 1.5))
     if abs(ior - 1.5) > 1e-6:
@@ -105,17 +111,17 @@ def texture_arrays(pbr, normal_colours=None, normals=None, tangents=None):
 
 
 def encode_png(a):
-    """uint8 (H, W, C) -> PNG bytes through OpenImageIO. RGBA is written as unassociated
+    """uint16 (H, W, C) -> 16-bit PNG bytes through OpenImageIO. RGBA is written as unassociated
     alpha ("oiio:UnassociatedAlpha"): OIIO would otherwise divide RGB by A, and A here is
     data (the specular level), not coverage."""
     from .imageio import oiio_module
     oiio = oiio_module()
-    a = np.ascontiguousarray(a, np.uint8)
+    a = np.ascontiguousarray(a, np.uint16)
     h, w, c = a.shape
     with tempfile.TemporaryDirectory(prefix="ist-gltf-") as tmp:
         f = str(Path(tmp) / "t.png")
         out = oiio.ImageOutput.create(f)
-        spec = oiio.ImageSpec(w, h, c, "uint8")
+        spec = oiio.ImageSpec(w, h, c, "uint16")
         spec.attribute("oiio:UnassociatedAlpha", 1)
         ok = out is not None and out.open(f, spec) and out.write_image(a)
         err = out.geterror() if out is not None else oiio.geterror()
@@ -127,7 +133,7 @@ def encode_png(a):
 
 
 def encode_pngs(images):
-    """{name: uint8 image} -> {name: PNG bytes}."""
+    """{name: uint16 image} -> {name: PNG bytes}."""
     return {name: encode_png(a) for name, a in images.items()}
 
 
@@ -186,7 +192,7 @@ def build_document(pbr, size_m, normal_colours=None, normals=None, tangents=None
                          NORMAL=blob.accessor(nrm, "VEC3"), TANGENT=blob.accessor(tan, "VEC4"),
                          TEXCOORD_0=blob.accessor(uv, "VEC2"))
     indices = blob.accessor(idx, "SCALAR")
-    g.samplers.append(G.Sampler(magFilter=NEAREST, minFilter=LINEAR_MIPMAP_LINEAR,
+    g.samplers.append(G.Sampler(magFilter=NEAREST, minFilter=NEAREST_MIPMAP_NEAREST,
                                 wrapS=CLAMP, wrapT=CLAMP))
     tex_index = {}
     for key, png in pngs.items():

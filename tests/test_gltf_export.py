@@ -2,7 +2,7 @@
 
 (a) numpy: the .glb parses back with pygltflib, is one binary buffer with every image
     embedded, the plane has the sample's size and the Blender import's UVs, and every
-    texture decodes to the pbr/ maps within 8-bit rounding (base colour and the specular
+    texture decodes to the pbr/ maps within 16-bit rounding (base colour and the specular
     colour through sRGB).
 (b) Blender (bpy 5.0.1, Cycles CPU, a sun, the orthographic texel camera of
     tests/test_nodes_render.py): Blender's own glTF importer reads the .glb; its render
@@ -34,7 +34,7 @@ from test_pbr_blender import write_all_maps  # noqa: E402
 
 pygltflib = pytest.importorskip("pygltflib")
 TOL = 0.03                  # the glTF round-trip goal
-Q = 0.5 / 255 + 1e-6        # 8-bit rounding
+Q = 0.5 / 65535 + 1e-6      # 16-bit rounding (the textures are 16-bit PNGs)
 
 
 def cli(*args):
@@ -65,7 +65,7 @@ def _decode(g, tex_index):
     f.write_bytes(data)
     cfg = oiio.ImageSpec()
     cfg.attribute("oiio:UnassociatedAlpha", 1)        # A is data (the specular level)
-    return oiio.ImageBuf(str(f), 0, 0, cfg).get_pixels(oiio.UINT8).astype(np.float64) / 255.0
+    return oiio.ImageBuf(str(f), 0, 0, cfg).get_pixels(oiio.UINT16).astype(np.float64) / 65535.0
 
 
 def test_glb_parses_back_to_the_maps(exported):
@@ -117,7 +117,7 @@ def test_glb_parses_back_to_the_maps(exported):
               "anisotropy strength (B)"):
         assert errs[k] <= Q, k
     assert errs["F0 / 0.08 = 2 level tint (relative)"] < 0.03
-    assert errs["anisotropy direction (rad)"] < 2.5 / 255 * np.pi
+    assert errs["anisotropy direction (rad)"] < 2.5 / 65535 * np.pi
 
 
 def test_plane_geometry_and_uvs(exported):
@@ -167,12 +167,11 @@ def test_blender_imports_and_renders_as_the_pbr_material(exported):
         errs[tag] = [rel_rms(r[f"{tag}{k}"], r[f"ext{k}"]) for k in range(len(LIGHTS))]
         print(f"glTF round trip ({what} -> Blender's importer) vs the PBR material: relative "
               f"RMS per light {', '.join(f'{e:.4f}' for e in errs[tag])}")
-    # Blender's exporter meets the 3% goal at every light. The ist export meets it at two
-    # of three on this random every-map material (3.2% at the light 7 degrees off the
-    # normal, where the numpy model of the same 8-bit maps predicts 0.15%: the rest is
-    # Blender's importer's reading, not yet explained): gated at what it reaches.
+    # Both meet the 3% goal at every light. The ist export's 16-bit PNGs keep it within
+    # 1% (0.15-0.33% measured); with 8-bit textures it was 3.2% at the light 7 degrees
+    # off the normal (the roughness and normal steps near the mirror direction).
     assert max(errs["blender"]) <= TOL, errs["blender"]
-    assert max(errs["ist"]) <= 0.035 and float(np.mean(errs["ist"])) <= TOL, errs["ist"]
+    assert max(errs["ist"]) <= 0.01, errs["ist"]
     print("imported node sockets linked:", res["linked"])
     assert {"Base Color", "Metallic", "Roughness", "Normal", "Specular IOR Level",
             "Specular Tint", "Coat Weight", "Coat Roughness", "Anisotropic"} <= set(res["linked"])
