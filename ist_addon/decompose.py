@@ -304,12 +304,6 @@ def principled_fit(tree: ShadeTree, conf: np.ndarray, run: Progress):
     from .errors import warn
     from .pbr.tree_fit import fit_tree
     run("pbr", 0.0, f"Principled BSDF fit of {tree.n_terms} bases")
-    if (tree.options.get("grid") or {}).get("kind") == "anisotropic":
-        # the fit's anisotropic path (w_h on the parabolic map) is not verified yet
-        warn("no Principled fit (pbr/) for an anisotropic-grid tree yet: the shade tree is "
-             "written without it; its Blender material is the exact shading")
-        run("pbr", 1.0, "skipped (anisotropic grid)")
-        return None
     try:
         fit = fit_tree(tree, conf=conf, progress=lambda d, t, msg: run("pbr", d / t, msg))
     except ISTError as exc:

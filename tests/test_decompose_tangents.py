@@ -38,7 +38,7 @@ def test_tangents_follow_the_brushing_where_the_material_is_anisotropic(tmp_path
     assert where.sum() >= 10
 
     tree = decompose(load_capture(cap_dir), Options(terms=4, normals="on", tangent_axis="narrow",
-                                                    normal_iterations=1))
+                                                    normal_iterations=1, pbr=False))   # frames only
     t_true = read_pixels(cap_dir / "truth" / "tangents.exr").rgb
     n_true = read_pixels(cap_dir / "truth" / "normals.exr").rgb
     err = np.degrees(tangent_error(tree.tangents, t_true, n_true))[where]

@@ -1,7 +1,9 @@
 """The Principled fit of a shade tree (issue 12, item 2): ist_addon/pbr/fit.py, texels.py,
 store.py and `python -m ist_addon pbr`.
 
-(a) bases tabulated from eval_principled with known parameters come back;
+(a) bases tabulated from eval_principled with known parameters come back, on the
+    isotropic grid and on the anisotropic one (w_h on the parabolic map, Anisotropic and
+    its Rotation about the tangent +x);
 (b) a tiny synthetic capture, decomposed for real, gets valid maps from decompose itself
     (in the tree's one atomic write) and through the `pbr` command;
 (c) a bad tree or an unwritable output exits 2 with one message.
@@ -18,7 +20,7 @@ import numpy as np
 import pytest
 
 from ist_addon.errors import ISTError
-from ist_addon.grid import IsoGrid
+from ist_addon.grid import AnisoGrid, IsoGrid
 from ist_addon.istfile import load_tree, save_tree
 from ist_addon.pbr import fit as F
 from ist_addon.pbr.store import load_pbr, save_pbr
@@ -41,10 +43,10 @@ def _run(*args):
                           capture_output=True, text=True, timeout=600)
 
 
-def known_tree(sets=KNOWN, H=12, W=12):
+def known_tree(sets=KNOWN, H=12, W=12, grid=None):
     """A tree whose bases are the folded Principled cells of `sets`; texel (0, k) is pure
     basis k, the rest blends them smoothly."""
-    grid = IsoGrid()
+    grid = grid or IsoGrid()
     wi, wo = grid.centre_dirs()
     ok = grid.horizon_ok()
     coords, names = grid_axes(grid)
@@ -84,6 +86,47 @@ def test_recovers_known_parameters(known):
     for k, f in enumerate(res.bases):
         np.testing.assert_allclose(res.maps["base_color"][0, k], f.params["base_color"], atol=1e-5)
         assert abs(res.maps["roughness"][0, k] - f.params["roughness"]) < 1e-5
+
+
+KNOWN_ANISO = [  # isotropic rough dielectric; brushed metal rotated near the period's end; satin
+    dict(base_color=(0.6, 0.3, 0.15), metallic=0.0, roughness=0.5),
+    dict(base_color=(0.9, 0.7, 0.35), metallic=1.0, roughness=0.3, anisotropic=0.8,
+         anisotropic_rotation=0.47),
+    dict(base_color=(0.1, 0.2, 0.5), metallic=0.0, roughness=0.35, anisotropic=0.6,
+         anisotropic_rotation=0.2),
+]
+
+
+def test_recovers_known_anisotropic_parameters(tmp_path):
+    """The anisotropic path on a small parabolic grid (24x24 w_h x 10 theta_d x 8 phi_d;
+    decompose's is 64x64x30x15): every parameter back, Rotation modulo its period 1/2
+    (0.47 sits next to 0.5 = 0), and the maps carry Anisotropic and its Rotation."""
+    grid = AnisoGrid(24, 10, 8)
+    wi, wo = grid.centre_dirs()
+    ok = grid.horizon_ok()
+    idx = np.stack(np.unravel_index(np.flatnonzero(ok), grid.shape), -1)
+    np.testing.assert_allclose(grid.coords(wi[ok], wo[ok]), idx, atol=1e-9)   # centres bin back
+    tree = known_tree(KNOWN_ANISO, grid=grid)
+    res = fit_tree(tree)
+    assert F.tree_grid(tree) == grid
+    for s, f in zip(KNOWN_ANISO, res.bases):
+        p = f.params
+        assert np.max(np.abs(np.array(p["base_color"]) - s["base_color"])) < 0.02, p
+        assert abs(p["roughness"] - s["roughness"]) < 0.02, p
+        assert abs(p["metallic"] - s["metallic"]) < 0.05, p
+        assert abs(p["anisotropic"] - s.get("anisotropic", 0.0)) < 0.03, p
+        if s.get("anisotropic"):
+            d = (p["anisotropic_rotation"] - s["anisotropic_rotation"] + 0.25) % 0.5 - 0.25
+            assert abs(d) < 0.01 and 0 <= p["anisotropic_rotation"] < 0.5, p
+        assert f.rel_rms < 0.02
+    assert set(res.names) == set(F.BASE + F.ANISO)
+    for k, f in enumerate(res.bases):
+        assert abs(res.maps["anisotropic"][0, k] - f.params["anisotropic"]) < 1e-5
+    assert abs(res.maps["anisotropic_rotation"][0, 1] - KNOWN_ANISO[1]["anisotropic_rotation"]) < 0.01
+    out = save_tree(tree, tmp_path / "a.ist")
+    save_pbr(out, res, tree)
+    mat = load_pbr(out)
+    assert mat.params["grid"]["kind"] == "anisotropic" and "anisotropic_rotation" in mat.maps
 
 
 def test_blend_is_linear_in_base_colour_and_keeps_scale():
@@ -144,23 +187,29 @@ def synth_capture(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def synth_tree(synth_capture):
-    """A tree decomposed without the fit (--no-pbr): the `pbr` command adds it."""
-    out = synth_capture.parent / "t.ist"
-    p = _run("decompose", synth_capture, "-o", out, "--terms", "3", "--no-pbr")
-    assert p.returncode == 0, p.stderr
+def decomposed(synth_capture, tmp_path_factory):
+    """decompose with the fit (the default), JSON progress: (tree folder, the process)."""
+    out = tmp_path_factory.mktemp("pbr_decompose") / "d.ist"
+    return out, _run("decompose", synth_capture, "-o", out, "--terms", "3", "--progress", "json")
+
+
+@pytest.fixture(scope="module")
+def synth_tree(decomposed, tmp_path_factory):
+    """The decomposed tree saved without its fit (what --no-pbr writes, less tree.json's
+    `pbr: false`, which test_rectify checks): the `pbr` command adds it."""
+    tree = load_tree(decomposed[0])
+    tree.pbr = None
+    out = save_tree(tree, tmp_path_factory.mktemp("pbr_bare") / "t.ist")
     assert not (out / "pbr").exists()
-    assert json.loads((out / "tree.json").read_text())["options"]["pbr"] is False
     return out
 
 
-def test_decompose_fits_into_its_own_tree(synth_capture, tmp_path):
+def test_decompose_fits_into_its_own_tree(decomposed, tmp_path):
     """decompose runs the fit (cells: its own confidence) and writes pbr/ in the tree's
     one atomic write; load_tree attaches it, and save_tree writes it back unchanged."""
     sys.path.insert(0, str(ROOT / "tools"))
     from tree_hash import tree_hashes
-    out = tmp_path / "d.ist"
-    p = _run("decompose", synth_capture, "-o", out, "--terms", "3", "--progress", "json")
+    out, p = decomposed
     assert p.returncode == 0, p.stderr
     stages = [json.loads(l)["stage"] for l in p.stderr.splitlines() if l.startswith("{")]
     assert stages.index("errors") < stages.index("pbr") < stages.index("save")
@@ -168,7 +217,7 @@ def test_decompose_fits_into_its_own_tree(synth_capture, tmp_path):
     doc = json.loads((out / "pbr" / "params.json").read_text())
     assert doc["cells"]["source"] == "given" and len(doc["bases"]) == 3
     assert json.loads((out / "tree.json").read_text())["options"]["pbr"] is True
-    assert not [n for n in os.listdir(tmp_path) if n.startswith(".")]     # no temporaries
+    assert not [n for n in os.listdir(out.parent) if n.startswith(".")]     # no temporaries
     tree = load_tree(out)
     assert tree.pbr is not None and set(tree.pbr.maps) == set(doc["maps"])
     for b in doc["bases"]:

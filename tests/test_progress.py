@@ -228,9 +228,16 @@ def test_bar_fits_the_terminal_and_shows_the_eta():
     assert "eta" not in bar_line({**rec, "eta": None}, 80)
 
 
-@pytest.mark.parametrize("columns", [80, 60])
-def test_decompose_bar_on_a_real_terminal(tmp_path, columns):
-    """A real pty of 80 or 60 columns: no line of the bar is wider than the terminal."""
+def _bar_segments(out: bytes):
+    """The bar lines a terminal received (each redraw starts with a carriage return)."""
+    return [seg for line in out.decode().replace("\r\n", "\n").split("\n")
+            for seg in line.split("\r") if seg.startswith("[")]
+
+
+def test_decompose_bar_on_a_real_terminal(tmp_path):
+    """A real pty of 80 columns, narrowed to 60 while decompose runs (one run for both
+    widths): every line of the bar is exactly as wide as the terminal it was written to,
+    less one, so it never wraps, and the bar follows the resize."""
     import fcntl
     import pty
     import struct
@@ -239,13 +246,13 @@ def test_decompose_bar_on_a_real_terminal(tmp_path, columns):
     subprocess.run([sys.executable, "-m", "ist_addon", "synth", "--preset", "demo", "--size", "8",
                     "--images", "20", "--out", str(cap), "--quiet"], cwd=ROOT, check=True)
     master, slave = pty.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
     proc = subprocess.Popen([sys.executable, "-m", "ist_addon", "decompose", str(cap), "-o",
                              str(tmp_path / "t.ist"), "--terms", "2", "--progress", "bar"],
                             cwd=ROOT, stdin=slave, stdout=subprocess.DEVNULL, stderr=slave,
                             env={k: v for k, v in os.environ.items() if k != "COLUMNS"})
     os.close(slave)
-    out = b""
+    out, narrowed = b"", False
     while True:
         try:
             chunk = os.read(master, 65536)
@@ -254,9 +261,16 @@ def test_decompose_bar_on_a_real_terminal(tmp_path, columns):
         if not chunk:
             break
         out += chunk
+        wide = _bar_segments(out)
+        if not narrowed and len(wide) >= 3 and any("eta" in seg for seg in wide):
+            fcntl.ioctl(master, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 60, 0, 0))
+            narrowed = True
     assert proc.wait(timeout=300) == 0
     os.close(master)
-    lines = [seg for line in out.decode().replace("\r\n", "\n").split("\n")
-             for seg in line.split("\r") if seg.startswith("[")]
-    assert len(lines) >= 3 and max(map(len, lines)) == columns - 1, max(map(len, lines))
-    assert any("eta" in seg for seg in lines)
+    lines = _bar_segments(out)
+    widths = [len(seg) for seg in lines]
+    assert narrowed and 79 in widths and 59 in widths, widths
+    cut = widths.index(59)                  # 79 up to the resize, 59 from the first line after
+    assert cut >= 3 and set(widths[:cut]) == {79} and set(widths[cut:]) == {59}, widths
+    assert any("eta" in seg for seg in lines[:cut]) and any("eta" in seg for seg in lines[cut:])
+    assert len(widths) - cut >= 3

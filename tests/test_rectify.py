@@ -155,10 +155,12 @@ def _weights(tree):
 
 
 def test_decompose_weights_agree(rig):
-    for c in ("ref", "rect"):
+    for c in ("ref", "rect"):       # the weights are all this compares: no Principled fit
         r = _run("-m", "ist_addon", "decompose", rig / c, "-o", rig / f"{c}.ist", "--terms", 3,
-                 "--progress", "none")
+                 "--progress", "none", "--no-pbr")
         assert r.returncode == 0, r.stderr
+        assert not (rig / f"{c}.ist" / "pbr").exists()        # --no-pbr: no fit, and said so
+        assert json.loads((rig / f"{c}.ist" / "tree.json").read_text())["options"]["pbr"] is False
     a, b = _weights(rig / "ref.ist"), _weights(rig / "rect.ist")
     corr = np.corrcoef(a, b)[:len(a), len(a):]
     from itertools import permutations

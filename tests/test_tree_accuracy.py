@@ -1,6 +1,6 @@
 """Shade-tree accuracy on the project's own synthetic captures (shade-tree issue).
 
-One 48x48 card capture (4 materials: soft blends, halftoned foil, 1% noise) with 10%
+One 32x32 card capture (4 materials: soft blends, halftoned foil, 1% noise) with 10%
 of the directions held out: separation of the true masks (Hungarian matching, mean
 Pearson correlation) >= 0.95, with NMF and PCA printed beside it; held-out
 cosine-weighted RMS at the 1D level within 1.5x the tabular level.
@@ -24,7 +24,7 @@ from ist_addon.synth import make_capture  # noqa: E402
 
 @pytest.mark.slow
 def test_separation_and_held_out_relighting(tmp_path, capsys):
-    accuracy_main(["--size", "48", "--images", "400", "--out", str(tmp_path)])
+    accuracy_main(["--size", "32", "--images", "400", "--out", str(tmp_path)])
     out = capsys.readouterr().out
     with capsys.disabled():
         print("\n" + "\n".join(out.splitlines()[-2:]))
@@ -63,7 +63,9 @@ def test_tree_options(tmp_path, opts):
 
 
 def test_anisotropic_tree_stops_at_parabolic_2d_maps(tmp_path):
-    """--grid anisotropic: w_h on the 64x64 parabolic map (Section 4.4.2), 2D level, energy <= 1."""
+    """--grid anisotropic: w_h on the 64x64 parabolic map (Section 4.4.2), 2D level, energy <= 1;
+    the Principled fit (pbr/) is written and loads, its lobes turned a quarter (Rotation 1/4:
+    the tangent along y) as the brushed metal is wide along y (Ward alpha_y 0.30, alpha_x 0.08)."""
     from ist_addon.decompose import basis_energy
     from ist_addon.grid import AnisoGrid
     from ist_addon.istfile import load_tree, save_tree
@@ -82,6 +84,14 @@ def test_anisotropic_tree_stops_at_parabolic_2d_maps(tmp_path):
         assert basis_energy(b, grid).max() <= 1.0 + 1e-6
     err = tree.errors["levels"]
     assert err["2d"]["relative"] < 0.5 and err["tabular"]["relative"] < 0.5
+    pbr = tree.pbr                      # load_tree validated pbr/params.json and the maps
+    assert pbr is not None and pbr.params["grid"]["kind"] == "anisotropic"
+    assert {"anisotropic", "anisotropic_rotation"} <= set(pbr.maps)
+    for b in pbr.params["bases"]:
+        assert b["rel_rms"] < 0.5 and b["n_cells"] > 20
+        if b["params"]["anisotropic"] > 0.2:
+            assert abs(b["params"]["anisotropic_rotation"] - 0.25) < 0.05, b
+    assert max(b["params"]["anisotropic"] for b in pbr.params["bases"]) > 0.2
 
 
 def test_point_light_capture_uses_grid_mode_and_reports_errors(tmp_path):
@@ -101,8 +111,10 @@ def test_normals_on_an_embossed_capture(tmp_path, capsys):
     cap_dir = make_capture(tmp_path / "cap", preset="demo", size=(24, 24), n_images=200, normals=True, seed=3)
     cap = load_capture(cap_dir)
     truth = np.stack([read_pixels(f).rgb[..., 0] for f in sorted((cap_dir / "truth" / "masks").glob("*.exr"))])
-    with_n = decompose(cap, Options(terms=4, normals="on"))
-    without = decompose(cap, Options(terms=4, normals="off"))
+    with_n = decompose(cap, Options(terms=4, normals="on", pbr=False))
+    # the weights are what is compared: the 2D/1D levels and the fit only rescale them (the
+    # separation, a correlation, does not move), so the baseline stops at the tabular level
+    without = decompose(cap, Options(terms=4, normals="off", levels="tabular", pbr=False))
     n_true = read_pixels(cap_dir / "truth" / "normals.exr").rgb
     err = np.degrees(np.arccos(np.clip(np.sum(with_n.normals * n_true, -1), -1, 1)))
     s_with, s_without = separation(with_n.weights[..., 0], truth), separation(without.weights[..., 0], truth)

@@ -67,6 +67,10 @@ PARAMS = {
     "coat_weight": (1, 0.0, 1.0, 0.0),
     "coat_roughness": (1, ROUGH_MIN, 1.0, 0.03),
 }
+# Anisotropic Rotation is periodic: the GGX lobe is the same after half a turn. The fit
+# lets it run a quarter period past either end of [0, 1/2) (a lobe near 0 may be reached
+# from either side) and wraps the result (_as_params).
+PERIODIC = {"anisotropic_rotation": 0.5}
 BASE = ("base_color", "metallic", "roughness", "specular_ior_level", "specular_tint")
 ANISO = ("anisotropic", "anisotropic_rotation")
 COAT = ("coat_weight", "coat_roughness")
@@ -85,8 +89,9 @@ class Layout:
             self.slices[n] = slice(i, i + c)
             i += c
         self.size = i
-        self.lo = np.concatenate([np.full(PARAMS[n][0], PARAMS[n][1]) for n in self.names])
-        self.hi = np.concatenate([np.full(PARAMS[n][0], PARAMS[n][2]) for n in self.names])
+        pad = {n: PERIODIC[n] / 2 if n in PERIODIC else 0.0 for n in self.names}
+        self.lo = np.concatenate([np.full(PARAMS[n][0], PARAMS[n][1] - pad[n]) for n in self.names])
+        self.hi = np.concatenate([np.full(PARAMS[n][0], PARAMS[n][2] + pad[n]) for n in self.names])
 
     def pack(self, params):
         return np.concatenate([np.broadcast_to(np.asarray(params.get(n, PARAMS[n][3]), float),
@@ -281,7 +286,9 @@ class BasisFit:
 
 
 def _as_params(layout, x):
-    out = {n: (x[s].tolist() if PARAMS[n][0] == 3 else float(x[s.start]))
+    """{socket name: value} of x, periodic inputs wrapped into their period."""
+    out = {n: (x[s].tolist() if PARAMS[n][0] == 3 else
+               float(np.mod(x[s.start], PERIODIC[n]) if n in PERIODIC else x[s.start]))
            for n, s in layout.slices.items()}
     for n, v in layout.fixed.items():
         out[n] = (np.broadcast_to(np.asarray(v, float), (3,)).tolist() if PARAMS[n][0] == 3
@@ -345,4 +352,7 @@ def fit_basis(cells, all_cells, k, anisotropic=False, coat="auto"):
         errc = rel_error(Pc, all_cells.rho[k], all_cells.weight)
         if errc[0] <= (1 - COAT_GAIN) * err[0]:
             x, Lx, err = xc, Lc, errc
-    return BasisFit(_as_params(Lx, x), err[0], err[1], int(all_cells.weight.size), coat_tried)
+    params = _as_params(Lx, x)
+    if params.get("anisotropic", 1.0) < 1e-4:      # an isotropic lobe: no rotation to keep
+        params["anisotropic_rotation"] = 0.0
+    return BasisFit(params, err[0], err[1], int(all_cells.weight.size), coat_tried)

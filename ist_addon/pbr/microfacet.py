@@ -23,7 +23,10 @@ def frame(n, t):
 
 
 def to_local(v, X, Y, Z):
-    return np.stack([np.sum(v * X, -1), np.sum(v * Y, -1), np.sum(v * Z, -1)], -1)
+    """v in the frame (X, Y, Z); the frame may carry batch axes of its own (a rotated
+    tangent per parameter set) that the three components broadcast to."""
+    return np.stack(np.broadcast_arrays(np.sum(v * X, -1), np.sum(v * Y, -1),
+                                        np.sum(v * Z, -1)), -1)
 
 
 def rotate_about(t, n, angle):
