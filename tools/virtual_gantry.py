@@ -2,15 +2,19 @@
 
     python tools/virtual_gantry.py --plan plan.json --out CAPTURE_DIR
         [--blend FILE --object NAME] [--size 64] [--samples 16] [--seed 0] [--force]
-        [--quiet] [--raw [--image W H] [--distance M]]
+        [--sample {default,aniso4}] [--quiet] [--raw [--image W H] [--distance M]]
 
 The sample is a plane: by default a procedural one built here (0.1 m x 0.1 m, three
 Principled BSDF materials blended by two Mix Shader nodes whose factors are float mask
 images made with numpy: smooth seeded noise -> softmax weights w0, w1, w2), or the object
---object of --blend (any material). The texel grid (W x H, W = --size) follows the
-object's local bounding box in the "Sample frame" of docs/capture-format.md: +x along columns, +y up,
-+z the object's local +z; for Blender's default plane this is also its UV layout,
-texel (r, c) at UV ((c + 0.5)/W, 1 - (r + 0.5)/H).
+--object of --blend (any material). --sample aniso4 (issue 15, section 1): four materials
+instead (ANISO4: light wood, dark wood, clear lacquer, all isotropic, and a brushed-aluminium
+inlay: Metallic 1, Anisotropic 0.8, whose Tangent input follows a swirling field: circles
+about the centre, turned by up to half a turn towards the edge, from a float tangent
+image), sharper masks (softmax sharpness 8), three Mix Shaders. The texel grid (W x H,
+W = --size) follows the object's local bounding box in the "Sample frame" of
+docs/capture-format.md: +x along columns, +y up, +z the object's local +z; for Blender's
+default plane this is also its UV layout, texel (r, c) at UV ((c + 0.5)/W, 1 - (r + 0.5)/H).
 
 For each shot: a Sun (angle 0, Strength = irradiance) whose local +Z points toward
 shot["light"], and an orthographic camera 1 m from the plane centre along shot["view"],
@@ -25,7 +29,10 @@ which is the pixel model of docs/capture-format.md ("Pixel model"), so no conver
 Output (written to a hidden sibling folder, put in place at the end by atomic.replace_folder):
 CAPTURE_DIR/capture.json (ist-capture v1, rectified, linear, images/NNNN.exr float32 RGB)
 and, for the procedural sample, the ground truth CAPTURE_DIR/truth/masks/NN.exr (weight
-of material NN at each texel; they sum to 1) and CAPTURE_DIR/truth/materials.json.
+of material NN at each texel; they sum to 1) and CAPTURE_DIR/truth/materials.json; for
+aniso4 also truth/tangents.exr (the unit Tangent input at each texel, sample frame: the
+wider lobe axis, alpha_x = Roughness^2 / sqrt(1 - 0.9 Anisotropic)) and truth/normals.exr
+(flat +z), as ist_addon.synth writes them.
 Prints a JSON summary on stdout and a progress line about every 10% of the shots on
 stderr (--quiet: none).
 
@@ -59,6 +66,21 @@ MATERIALS = [
     {"name": "brass", "Base Color": [0.90, 0.75, 0.35], "Roughness": 0.35,
      "Metallic": 1.0, "IOR": 1.5, "Specular IOR Level": 0.5},
 ]
+# --sample aniso4 (issue 15, section 1): three isotropic materials and an anisotropic
+# conductor (Cycles' anisotropic GGX, not a Ward lobe) whose tangent swirls.
+ANISO4 = [
+    {"name": "light wood", "Base Color": [0.72, 0.50, 0.28], "Roughness": 0.6,
+     "Metallic": 0.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+    {"name": "dark wood", "Base Color": [0.28, 0.14, 0.06], "Roughness": 0.5,
+     "Metallic": 0.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+    {"name": "clear lacquer", "Base Color": [0.50, 0.36, 0.22], "Roughness": 0.12,
+     "Metallic": 0.0, "IOR": 1.5, "Specular IOR Level": 0.5},
+    {"name": "brushed aluminium", "Base Color": [0.91, 0.92, 0.92], "Roughness": 0.3,
+     "Metallic": 1.0, "IOR": 1.5, "Specular IOR Level": 0.5, "Anisotropic": 0.8,
+     "Anisotropic Rotation": 0.0, "Tangent": "tangents.exr"},
+]
+SAMPLES = {"default": (MATERIALS, 4.0), "aniso4": (ANISO4, 8.0)}   # materials, mask sharpness
+SWIRL_TURNS = 0.5                 # aniso4: extra tangent rotation from centre to edge, turns
 
 
 from ist_addon.errors import ISTError  # noqa: E402
@@ -141,25 +163,60 @@ def reset_scene(samples):
 
 
 def float_image(name, data):
-    """A float, Non-Color Blender image holding data (H, W) (row 0 = top), packed."""
+    """A float, Non-Color Blender image holding data (H, W) or (H, W, 3) (row 0 = top), packed."""
     import bpy
-    H, W = data.shape
+    H, W = data.shape[:2]
     img = bpy.data.images.new(name, W, H, alpha=False, float_buffer=True)
     img.colorspace_settings.name = "Non-Color"
     rgba = np.ones((H, W, 4), np.float32)
-    rgba[..., :3] = data[::-1, :, None]     # Blender stores rows bottom-up
+    rgba[..., :3] = (data if data.ndim == 3 else data[..., None])[::-1]   # Blender: rows bottom-up
     img.pixels.foreach_set(rgba.ravel())
     img.update()
     img.pack()
     return img
 
 
-def build_procedural(W, H, seed):
-    """The default sample: returns (plane object, truth dict with 'weights' and 'materials')."""
+def mix_factors(w):
+    """Factors of the Mix Shader chain Mix(..Mix(Mix(M0, M1, f1), M2, f2).., Mn, fn) that
+    blends materials with weights w (n, H, W) (sum 1): f_j = w_j / (w_0 + .. + w_j), the
+    last one w_n itself."""
+    facs = [w[j] / np.maximum(w[:j + 1].sum(axis=0), 1e-12) for j in range(1, len(w) - 1)]
+    return facs + [w[-1]]
+
+
+def swirl_field(W, H):
+    """(H, W, 3) float32 unit tangents of the aniso4 inlay (sample frame, in the plane)."""
+    from ist_addon.synth.masks import swirl_tangents
+    flat = np.zeros((H, W, 3), np.float32)
+    flat[..., 2] = 1.0
+    return swirl_tangents(flat, turns=SWIRL_TURNS)
+
+
+def tangent_input(nt, texco, tangents):
+    """A node socket giving the world tangent of `tangents` (H, W, 3) at each UV: a float
+    image holding 0.5 + 0.5 t, decoded by a Vector Math multiply-add (2 x - 1). The
+    procedural plane's object frame is the world frame, so no transform is needed."""
+    tex = nt.nodes.new("ShaderNodeTexImage")
+    tex.image = float_image("IST Tangent", 0.5 + 0.5 * tangents)
+    tex.interpolation, tex.extension = "Linear", "EXTEND"
+    nt.links.new(texco.outputs["UV"], tex.inputs["Vector"])
+    dec = nt.nodes.new("ShaderNodeVectorMath")
+    dec.operation = "MULTIPLY_ADD"
+    dec.inputs[1].default_value = (2.0, 2.0, 2.0)
+    dec.inputs[2].default_value = (-1.0, -1.0, -1.0)
+    nt.links.new(tex.outputs["Color"], dec.inputs[0])
+    return dec.outputs["Vector"]
+
+
+def build_procedural(W, H, seed, sample="default"):
+    """The procedural sample `sample` (SAMPLES): returns (plane object, truth dict with
+    'weights', 'materials' and, for aniso4, 'tangents')."""
     import bpy
-    w = mask_weights(W, H, n=len(MATERIALS), seed=seed)
-    fac1 = w[1] / np.maximum(w[0] + w[1], 1e-12)      # Mix(M0, M1, fac1)
-    fac2 = w[2]                                        # Mix(that, M2, fac2)
+    if sample not in SAMPLES:
+        raise VirtualGantryError(f"--sample must be one of {sorted(SAMPLES)}, got {sample!r}")
+    materials, sharpness = SAMPLES[sample]
+    w = mask_weights(W, H, n=len(materials), seed=seed, sharpness=sharpness)
+    tangents = swirl_field(W, H) if sample == "aniso4" else None
     mesh = bpy.data.meshes.new("IST Sample")
     s = SIZE_M / 2
     mesh.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
@@ -176,15 +233,19 @@ def build_procedural(W, H, seed):
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     texco = nt.nodes.new("ShaderNodeTexCoord")
     bsdfs = []
-    for k, m in enumerate(MATERIALS):
+    for k, m in enumerate(materials):
         b = nt.nodes.new("ShaderNodeBsdfPrincipled")
         b.label = m["name"]
         b.inputs["Base Color"].default_value = (*m["Base Color"], 1.0)
-        for key in ("Roughness", "Metallic", "IOR", "Specular IOR Level"):
-            b.inputs[key].default_value = m[key]
+        for key in ("Roughness", "Metallic", "IOR", "Specular IOR Level", "Anisotropic",
+                    "Anisotropic Rotation"):
+            if key in m:
+                b.inputs[key].default_value = m[key]
+        if "Tangent" in m:
+            nt.links.new(tangent_input(nt, texco, tangents), b.inputs["Tangent"])
         bsdfs.append(b)
     mixes = []
-    for j, fac in enumerate((fac1, fac2)):
+    for j, fac in enumerate(mix_factors(w)):
         tex = nt.nodes.new("ShaderNodeTexImage")
         tex.image = float_image(f"IST Mask Fac {j + 1}", fac)
         tex.interpolation, tex.extension = "Linear", "EXTEND"
@@ -193,16 +254,26 @@ def build_procedural(W, H, seed):
         nt.links.new(tex.outputs["Color"], mix.inputs["Fac"])
         mixes.append(mix)
     nt.links.new(bsdfs[0].outputs["BSDF"], mixes[0].inputs[1])
-    nt.links.new(bsdfs[1].outputs["BSDF"], mixes[0].inputs[2])
-    nt.links.new(mixes[0].outputs["Shader"], mixes[1].inputs[1])
-    nt.links.new(bsdfs[2].outputs["BSDF"], mixes[1].inputs[2])
-    nt.links.new(mixes[1].outputs["Shader"], out.inputs["Surface"])
+    for j, mix in enumerate(mixes):
+        nt.links.new(bsdfs[j + 1].outputs["BSDF"], mix.inputs[2])
+        if j:
+            nt.links.new(mixes[j - 1].outputs["Shader"], mix.inputs[1])
+    nt.links.new(mixes[-1].outputs["Shader"], out.inputs["Surface"])
     mesh.materials.append(mat)
+    blend = ("Mix Shader tree: Mix(Mix(M0, M1, w1/(w0+w1)), M2, w2); " if sample == "default" else
+             "Mix Shader tree: Mix(Mix(Mix(M0, M1, w1/(w0+w1)), M2, w2/(w0+w1+w2)), M3, w3); ")
     truth = {"weights": w, "materials": {
         "format": "ist-virtual-truth", "version": 1, "shader": "Principled BSDF (Blender 5.0)",
-        "blend": "Mix Shader tree: Mix(Mix(M0, M1, w1/(w0+w1)), M2, w2); "
-                 "masks/NN.exr is w_NN on the texel grid (sum 1)",
-        "seed": seed, "materials": MATERIALS}}
+        "blend": blend + "masks/NN.exr is w_NN on the texel grid (sum 1)",
+        "seed": seed, "materials": materials}}
+    if tangents is not None:
+        truth["tangents"] = tangents
+        truth["materials"].update({
+            "sample": sample, "mask_sharpness": sharpness, "swirl_turns": SWIRL_TURNS,
+            "tangents": "tangents.exr: the Tangent input of the anisotropic material (unit, "
+                        "sample frame), its wider lobe axis: alpha_x = Roughness^2 / "
+                        "sqrt(1 - 0.9 Anisotropic), alpha_y = Roughness^2 sqrt(1 - 0.9 Anisotropic)",
+            "normals": "normals.exr: +z (flat)"})
     return obj, truth
 
 
@@ -385,7 +456,7 @@ def progress_line(tag, i, n, t0, every=0.1):
 # ---------------------------------------------------------------- main
 
 def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, force=False,
-            progress=True):
+            progress=True, sample="default"):
     """Render the plan file `plan` into the capture folder `out` (see the module docstring);
     returns the summary dict. Resets Blender's current file. Raises VirtualGantryError
     (or the plan's AcquireError) before any rendering when an input is wrong."""
@@ -405,6 +476,10 @@ def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, for
         raise VirtualGantryError(f"--samples must be >= 1, got {samples}")
     if blend and not Path(blend).is_file():
         raise VirtualGantryError(f"{blend}: no such .blend file")
+    if sample not in SAMPLES:
+        raise VirtualGantryError(f"--sample must be one of {sorted(SAMPLES)}, got {sample!r}")
+    if blend and sample != "default":
+        raise VirtualGantryError("--sample is the procedural sample's; it does not go with --blend")
     out.parent.mkdir(parents=True, exist_ok=True)
     import bpy
 
@@ -416,7 +491,7 @@ def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, for
         obj = None
     scene = reset_scene(samples)
     if obj is None:
-        obj, truth = build_procedural(size, size, seed)
+        obj, truth = build_procedural(size, size, seed, sample)
     rig = Rig(scene, obj, size)
     if truth is not None and rig.H != rig.W:
         raise AssertionError("procedural sample is square")
@@ -444,13 +519,20 @@ def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, for
             (tmp / "truth" / "masks").mkdir(parents=True)
             for k, wk in enumerate(truth["weights"]):
                 write_exr(tmp / "truth" / "masks" / f"{k:02d}.exr", wk)
+            if "tangents" in truth:
+                write_exr(tmp / "truth" / "tangents.exr", truth["tangents"])
+                flat = np.zeros_like(truth["tangents"])
+                flat[..., 2] = 1.0
+                write_exr(tmp / "truth" / "normals.exr", flat)
             write_json(tmp / "truth" / "materials.json", truth["materials"])
         manifest = {"format": "ist-capture", "version": 1,
-                    "name": f"virtual gantry: {object or 'procedural sample'}",
+                    "name": f"virtual gantry: {object or 'procedural sample'}"
+                            + ("" if sample == "default" else f" {sample}"),
                     "rectified": True, "size_m": list(rig.size_m), "color_space": "linear",
                     "generator": {"tool": "tools/virtual_gantry.py", "plan": str(plan),
                                   "plan_sha256": plan_obj.sha256,
                                   "blend": blend, "object": object, "seed": seed,
+                                  **({} if sample == "default" else {"sample": sample}),
                                   "samples": samples, "blender": bpy.app.version_string},
                     "images": entries}
         write_json(tmp / "capture.json", manifest)
@@ -463,11 +545,13 @@ def capture(plan, out, size=64, samples=16, seed=0, blend=None, object=None, for
 
 def run(a):
     if a.raw:                                  # issue 14, item 7: tools/virtual_raw.py
+        if a.sample != "default":
+            raise VirtualGantryError("--raw shoots the default procedural sample; drop --sample")
         from virtual_raw import capture_raw
         return capture_raw(a.plan, a.out, size=a.size, image=a.image, distance=a.distance,
                            samples=a.samples, seed=a.seed, force=a.force, progress=not a.quiet)
     return capture(a.plan, a.out, size=a.size, samples=a.samples, seed=a.seed, blend=a.blend,
-                   object=a.object, force=a.force, progress=not a.quiet)
+                   object=a.object, force=a.force, progress=not a.quiet, sample=a.sample)
 
 
 def main(argv=None):
@@ -479,6 +563,9 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=64, help="texels along x (default 64)")
     ap.add_argument("--samples", type=int, default=16, help="Cycles samples (default 16)")
     ap.add_argument("--seed", type=int, default=0, help="procedural masks seed")
+    ap.add_argument("--sample", default="default", choices=sorted(SAMPLES),
+                    help="procedural sample: default (3 isotropic materials) or aniso4 (two "
+                         "woods, lacquer and a brushed-aluminium inlay whose tangent swirls)")
     ap.add_argument("--force", action="store_true", help="replace a non-empty --out")
     ap.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     ap.add_argument("--raw", action="store_true",
