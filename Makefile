@@ -11,7 +11,7 @@ OUT     ?= demo_out
 WHEEL_PKGS := scipy==1.16.3 OpenEXR==3.4.4 pyserial==3.5 threadpoolctl==3.8.0 opencv-python-headless==4.10.0.84 rawpy==0.28.0
 WHEEL_PLATFORMS := "manylinux_2_28_x86_64 manylinux_2_17_x86_64 manylinux2014_x86_64" "win_amd64" "macosx_12_0_arm64 macosx_11_0_arm64"
 
-.PHONY: venv test demo package validate bench-import bench-acls bench-decompose bench-normals bench-pbr check-real clean
+.PHONY: venv test demo package validate bench-import bench-acls bench-decompose bench-normals bench-scale bench-pbr bench-fidelity check-real clean
 
 venv: $(STAMP)
 
@@ -86,12 +86,24 @@ bench-decompose: $(STAMP)
 bench-normals: $(STAMP)
 	$(PY) bench/bench_normals.py
 
+# Paper scale (issue 16): a cached 512x512, 2,000-image half-float capture, then
+# decompose --normals on end to end (SCHEDULER=local|processes|tcp://HOST:PORT: on Dask).
+# The last line has the wall time, peak RSS and normal error.
+bench-scale: $(STAMP)
+	$(PY) bench/bench_scale.py $(if $(SCHEDULER),--scheduler $(SCHEDULER))
+
 # PBR round trips (issue 12): virtual gantry 32x32 -> decompose -> pbr -> Cycles, held-out
 # key light and a sky + point lights + cube scene; fit_tree K=4 at 256x256 timed. The
 # last line has the figures.
 bench-pbr: $(STAMP)
 	@mkdir -p $(OUT)
 	$(PY) tools/roundtrip_pbr.py --size 32 --time-fit 256 --quiet --json $(OUT)/bench_pbr.json
+
+# Issue 15's figures: the aniso4 gantry sample (separation, tangent error, held-out RMS),
+# tools/roundtrip.py at 288 shots for 3 seeds, --terms auto on 30 synthetic captures;
+# cached under build/bench_cache. The last line has the figures.
+bench-fidelity: $(STAMP)
+	$(PY) bench/bench_fidelity.py
 
 check-real: $(STAMP)
 	$(PY) tools/check_real.py --data $(DATA)

@@ -1,23 +1,25 @@
 """Import benchmark: decoding vs building the reflectance matrix (Section 4.4.2).
 
-Generates once (cached under build/bench_cache/, ignored by git) a synthetic
-512 x 512, 400-image half-float EXR capture (ist_addon.synth preset 'bench'), then:
+Generates once (cached under build/bench_cache/, ignored by git; ~3 GB, ~5 min) a
+synthetic 512 x 512, 2,000-image half-float EXR capture (ist_addon.synth preset 'bench',
+the paper's scale, issue 16), then:
 
-(a) decodes the 400 images once with OpenImageIO to float32 pixels, the way
+(a) decodes the 2,000 images once with OpenImageIO to float32 pixels, the way
     imageio.read_pixels does (half read at its type, widened by numpy: cheaper than
     OIIO's float conversion, which is timed and printed too);
 (b) imports it in a fresh child process: load_capture + the reflectance matrix in the
     default mode (observations mode, since every light and camera is distant over a
     flat sample) with the Section 4.4.2 subsampling: ~50 observation columns (x RGB)
-    for all 262,144 texels and full rows for 100 random texels (matrix.subsample);
-(c) the same import on the first 200 images (a second manifest in the same folder)
+    for all 262,144 texels and full rows for 100 random texels (matrix.subsample, in
+    blocks of texel rows: each block reads only its rows of each image it needs);
+(c) the same import on the first 1,000 images (a second manifest in the same folder)
     for peak memory.
 
 (a) and (b) are repeated REPEATS times, interleaved, and the median of each is used
 (the machine may be shared); the per-run ratios are printed too.
 Peak RSS is the child's VmHWM (from /proc/self/status, falling back to ru_maxrss).
 Goals: import/decode <= 2 and peak RSS not growing with the image count.  The last
-line is `bench-import: import/decode=<ratio> rss200=<MiB> rss400=<MiB>`.
+line is `bench-import: import/decode=<ratio> rss1000=<MiB> rss2000=<MiB>`.
 """
 
 import json
@@ -32,7 +34,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SIZE, N_IMAGES, SEED = 512, 400, 0
+SIZE, N_IMAGES, SEED = 512, 2000, 0
+HALF = N_IMAGES // 2
 REPEATS = int(os.environ.get("IST_BENCH_REPEATS", "3"))
 CACHE = Path(os.environ.get("IST_BENCH_CACHE", ROOT / "build" / "bench_cache"))
 CAPTURE = CACHE / f"capture-{SIZE}-{N_IMAGES}-s{SEED}"
@@ -74,8 +77,8 @@ def ensure_capture():
     else:
         CACHE.mkdir(parents=True, exist_ok=True)
         free = shutil.disk_usage(CACHE).free
-        if free < 2 << 30:
-            sys.exit(f"bench-import: only {free / 2**30:.1f} GiB free under {CACHE}; need 2 GiB")
+        if free < 5 << 30:
+            sys.exit(f"bench-import: only {free / 2**30:.1f} GiB free under {CACHE}; need 5 GiB")
         t = time.perf_counter()
         last = [0.0]
 
@@ -89,13 +92,13 @@ def ensure_capture():
                      fmt="exr-half", force=True, progress=progress)
         print(f"capture: generated in {time.perf_counter() - t:.1f} s")
     doc = json.loads((CAPTURE / "capture.json").read_text())
-    half = dict(doc, images=doc["images"][:N_IMAGES // 2], name=doc["name"] + "-200")
-    m200 = CAPTURE / "capture-200.json"
+    half = dict(doc, images=doc["images"][:HALF], name=f"{doc['name']}-{HALF}")
+    m_half = CAPTURE / f"capture-{HALF}.json"
     from ist_addon.atomic import write_file
-    write_file(m200, json.dumps(half, indent=1))
+    write_file(m_half, json.dumps(half, indent=1))
     size = sum(p.stat().st_size for p in (CAPTURE / "images").glob("*.exr"))
     print(f"capture: {N_IMAGES} images, {size / 2**20:.0f} MiB on disk")
-    return CAPTURE / "capture.json", m200, [CAPTURE / i["file"] for i in doc["images"]]
+    return CAPTURE / "capture.json", m_half, [CAPTURE / i["file"] for i in doc["images"]]
 
 
 def decode_all(files, native=True):
@@ -129,35 +132,35 @@ def run_child(manifest):
 
 def main():
     import numpy as np
-    m400, m200, files = ensure_capture()
+    m_all, m_half, files = ensure_capture()
     decode_all(files[:20])                                   # warm the OIIO plugin
     decs, dcpu, fdecs, runs = [], [], [], []
     for i in range(REPEATS):
         d, dc = decode_all(files)
         decs.append(d)
         dcpu.append(dc)
-        runs.append(run_child(m400))
+        runs.append(run_child(m_all))
         fdecs.append(decode_all(files, native=False)[0])
         print(f"  run {i + 1}/{REPEATS}: decode {d:.2f} s (cpu {dc:.2f} s; OIIO float "
               f"conversion {fdecs[-1]:.2f} s), import {runs[-1]['import_s']:.2f} s "
               f"(cpu {runs[-1]['import_cpu_s']:.2f} s), ratio {runs[-1]['import_s'] / d:.2f}",
               flush=True)
     dec = float(np.median(decs))
-    r400 = sorted(runs, key=lambda r: r["import_s"])[len(runs) // 2]       # the median run
-    rss400 = max(r["peak_rss_mib"] for r in runs)
+    r_all = sorted(runs, key=lambda r: r["import_s"])[len(runs) // 2]       # the median run
+    rss_all = max(r["peak_rss_mib"] for r in runs)
     print(f"(a) decode {len(files)} images with OpenImageIO at their type, widened to float32: "
           f"median {dec:.2f} s ({1000 * dec / len(files):.1f} ms/image); with OIIO's float "
           f"conversion: median {float(np.median(fdecs)):.2f} s")
-    print(f"(b) import 400 (load_capture + subsample, mode {r400['mode']}): median "
-          f"{r400['import_s']:.2f} s (load {r400['load_s']:.2f} s, matrix {r400['matrix_s']:.2f} s, "
-          f"{1000 * r400['import_s'] / r400['n_images']:.1f} ms/image); V_sub {r400['sub_shape']}, "
-          f"full rows {r400['full_shape']}, mean C {r400['sub_conf_mean']:.3f}; "
-          f"peak RSS {rss400:.0f} MiB")
-    r200 = run_child(m200)
-    print(f"(c) import 200: {r200['import_s']:.2f} s; V_sub {r200['sub_shape']}, full rows "
-          f"{r200['full_shape']}; peak RSS {r200['peak_rss_mib']:.0f} MiB")
-    out_mib = 2 * 4 * (r400['sub_shape'][0] * r400['sub_shape'][1]
-                       + r400['full_shape'][0] * r400['full_shape'][1]) / 2**20
+    print(f"(b) import {N_IMAGES} (load_capture + subsample, mode {r_all['mode']}): median "
+          f"{r_all['import_s']:.2f} s (load {r_all['load_s']:.2f} s, matrix {r_all['matrix_s']:.2f} s, "
+          f"{1000 * r_all['import_s'] / r_all['n_images']:.1f} ms/image); V_sub {r_all['sub_shape']}, "
+          f"full rows {r_all['full_shape']}, mean C {r_all['sub_conf_mean']:.3f}; "
+          f"peak RSS {rss_all:.0f} MiB")
+    r_half = run_child(m_half)
+    print(f"(c) import {HALF}: {r_half['import_s']:.2f} s; V_sub {r_half['sub_shape']}, full rows "
+          f"{r_half['full_shape']}; peak RSS {r_half['peak_rss_mib']:.0f} MiB")
+    out_mib = 2 * 4 * (r_all['sub_shape'][0] * r_all['sub_shape'][1]
+                       + r_all['full_shape'][0] * r_all['full_shape'][1]) / 2**20
     print(f"    output V + C: {out_mib:.0f} MiB; one 512x512 RGB float32 image: "
           f"{SIZE * SIZE * 3 * 4 / 2**20:.0f} MiB")
     cpu_ratio = float(np.median([r["import_cpu_s"] for r in runs]) / np.median(dcpu))
@@ -165,9 +168,9 @@ def main():
     print(f"    per-run ratios {', '.join(f'{x:.2f}' for x in ratios)}; CPU-time ratio (user+sys, "
           f"medians of {REPEATS}): {cpu_ratio:.2f}; load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} CPUs")
-    ratio = r400["import_s"] / dec
-    print(f"bench-import: import/decode={ratio:.2f} rss200={r200['peak_rss_mib']:.0f} "
-          f"rss400={rss400:.0f}")
+    ratio = r_all["import_s"] / dec
+    print(f"bench-import: import/decode={ratio:.2f} rss{HALF}={r_half['peak_rss_mib']:.0f} "
+          f"rss{N_IMAGES}={rss_all:.0f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,10 @@
 """Per-texel frames and the Section 5 alternation (Tree 3: normal and tangent maps).
 
-1. texel_frames: a Ward + Lambert fit with the frame free at every texel.
+1. texel_frames: a Ward + Lambert fit with the frame free at every texel, block by
+   block of image rows (frames_block: each block reads only its rows of every image;
+   at paper scale, 512 x 512 x 2,000, the full N x M x 3 stacks would be 6 GB). Each
+   texel's starts and LM run on a subset of its observations (normals/subset.py), then
+   a few LM iterations polish the result on all of them (fit.fit_ward).
 2. factor the capture in those frames (the caller's factor step, passed in).
 3. alternate: refine every texel's frame against the factored tree, factor again,
    and repeat while the error falls.
@@ -10,41 +14,147 @@ factor(normals, tangents, progress, K) -> an object with .levels ({level: K Basi
 .weights ((K, H, W, C) maps) and .K.
 """
 
+from dataclasses import dataclass
 from functools import partial
-from typing import Callable
+from typing import Any, Callable, Optional
 
 import numpy as np
 
+from .blocks import RowBlock, row_blocks, runner_for
+from .matrix import centre_dirs
 from .model import Capture
 from .normals import refine
 from .normals import ward as WD
 from .normals.fit import fit_ward
+from .normals.lambert import lambertian_normals
 from .normals.refine import Observations
 from .normals.samples import gather_samples
+from .normals.subset import select, spread_images
 from .options import DecomposeOptions
 from .progress import Progress
 
 ISO_REFINE_MAX_ANISOTROPY = 3.0   # Ward-fit alpha ratio above which isotropic bases do not refine
+SPREAD, MIRROR, BRIGHT = 48, 32, 8   # the Ward fit's observations per texel (subset.py)
+SUBSET_ITERATIONS, POLISH_ITERATIONS = 30, 12   # LM on the subset, then on every observation
+MAX_ANGLE = np.radians(65.0)      # fit_ward's max_angle: grazing samples are not fitted
+BLOCK_BYTES = 1 << 27             # a block's N x M x 3 float32 stack I: 128 MiB (its
+                                  # peak is ~12x that: conf, gray copies, the selection)
+SCANLINE_CHUNK = 16               # EXR ZIP compresses 16 scanlines together
+REFINE_BLOCK = 16384              # texels a block of refine_block
+MIN_BLOCKS = 16
 
 
-def texel_frames(capture: Capture, progress: Progress,
-                 tangent_axis: str = "wide") -> tuple[np.ndarray, np.ndarray, Observations]:
-    """Per-texel normal and tangent maps (H, W, 3) from a Ward + Lambert fit with the
-    frame free (Section 5, step 1); +z and +x outside the mask.  Also returns the
-    gray observations the refinement (step 3) uses.
-    progress reports the stages 'samples' and 'ward'."""
-    progress("samples", 0.0, "reading the samples of every texel")
-    samples = gather_samples(capture, progress=lambda d, t: progress("samples", d / t, f"image {d}/{t}"))
-    progress("ward", 0.0, f"Ward fit of {samples.n_texels} texels")
-    fit = fit_ward(samples, tangent_axis=tangent_axis,
-                   progress=lambda d, t: progress("ward", d / max(t, 1), f"Ward fit {d}/{t}"))
-    obs = Observations.from_samples(samples, anisotropy=fit.anisotropy)
-    del samples
-    n, t = fit.maps()
+@dataclass(frozen=True)
+class FrameFit:
+    """The shared, read-only arguments of frames_block: the capture, its spread images
+    (subset.spread_images; None: every texel fits every image), the subset sizes and
+    the tangent axis."""
+
+    capture: Capture
+    spread: Optional[np.ndarray]
+    n_mirror: int
+    n_bright: int
+    tangent_axis: str
+
+
+def frame_fit(capture: Capture, tangent_axis: str = "wide", spread: int = SPREAD,
+              mirror: int = MIRROR, bright: int = BRIGHT) -> FrameFit:
+    """The FrameFit of a capture: a subset of spread + mirror + bright observations per
+    texel when the capture has more images than that, else every image."""
+    if capture.n_images <= spread + mirror + bright:
+        return FrameFit(capture, None, 0, 0, tangent_axis)
+    wi, wo = centre_dirs(capture)
+    return FrameFit(capture, spread_images(wi, wo, spread), mirror, bright, tangent_axis)
+
+
+def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray, Observations]:
+    """Section 5, step 1 on the texels of one block of rows: read their rows of every
+    image, choose each texel's observations (subset.select), fit Ward + Lambert with the
+    frame free (fit.fit_ward).  Returns (normals (n,3), tangents (n,3), Observations of
+    the subset) at the block's masked texels (Observations.index, flat)."""
+    cap = how.capture
+    full = gather_samples(cap, rows=slice(block.r0, block.r1))
+    n_l, rho_l, _ = lambertian_normals(full, trim_dark=0.1, trim_bright=0.1)
+    image = None
+    if how.spread is not None:
+        Y, w = full.gray()
+        kd = 0.8 * rho_l.mean(axis=1) / np.pi
+        image = select(Y, w, full.wi, full.wo, n_l, kd, how.spread, how.n_mirror, how.n_bright,
+                       max_angle=MAX_ANGLE)
+        del Y, w
+    fit = fit_ward(full, tangent_axis=how.tangent_axis, lambert=(n_l, rho_l), max_angle=MAX_ANGLE,
+                   iterations=SUBSET_ITERATIONS if image is not None else 100, subset=image,
+                   polish_iterations=POLISH_ITERATIONS)
+    if image is None:
+        obs = Observations.from_samples(full, fit.anisotropy)
+    elif full.shared_directions:
+        obs = Observations.from_samples(full.subset(image), fit.anisotropy, wi=full.wi, wo=full.wo,
+                                        image=image.astype(np.int16 if cap.n_images < 32768 else np.int32))
+    else:
+        obs = Observations.from_samples(full.subset(image), fit.anisotropy)
+    del full
+    n, t = fit.normal, fit.tangent
     bad = np.linalg.norm(n, axis=-1) < 0.5
     n[bad], t[bad] = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0)
-    progress("ward", 1.0, f"frames for {int((~bad).sum())} texels")
     return n.astype(np.float32), t.astype(np.float32), obs
+
+
+def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide",
+                 runner: Any = None) -> tuple[np.ndarray, np.ndarray, Observations]:
+    """Per-texel normal and tangent maps (H, W, 3) from a Ward + Lambert fit with the
+    frame free (Section 5, step 1); +z and +x outside the mask.  Also returns the
+    gray observations the refinement (step 3) uses.  The work runs block by block of
+    image rows (frames_block) on `runner` (blocks.py; None: in this process).
+    progress reports the stage 'frames'."""
+    how = frame_fit(capture, tangent_axis)
+    blocks = row_blocks(capture.mask, block_texels(capture))
+    n_tex = int(np.count_nonzero(capture.mask))
+    progress("frames", 0.0, f"Ward fit of {n_tex} texels in {len(blocks)} block(s)")
+    report = partial(_blocks_done, progress)
+    if runner is None:
+        with runner_for(None) as run:
+            parts = run.map(frames_block, blocks, how, progress=report)
+    else:
+        parts = runner.map(frames_block, blocks, how, progress=report)
+    obs = Observations.concat([p[2] for p in parts])
+    shape = (capture.height * capture.width, 3)
+    n, t = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
+    n[:, 2], t[:, 0] = 1.0, 1.0
+    n[obs.index] = np.concatenate([p[0] for p in parts])
+    t[obs.index] = np.concatenate([p[1] for p in parts])
+    progress("frames", 1.0, f"frames for {len(obs.index)} texels")
+    H, W = capture.height, capture.width
+    return n.reshape(H, W, 3), t.reshape(H, W, 3), obs
+
+
+def block_texels(capture: Capture) -> int:
+    """Texels a block of frames_block: its N x M stacks within BLOCK_BYTES, in whole
+    16-row chunks of the image when that is at least one (each chunk decoded once), and
+    at least MIN_BLOCKS blocks (progress is reported between blocks)."""
+    rows = BLOCK_BYTES // (12 * capture.n_images * capture.width)
+    if rows >= SCANLINE_CHUNK:
+        rows -= rows % SCANLINE_CHUNK
+    rows = min(rows, -(-capture.height // MIN_BLOCKS))
+    return max(1, rows) * capture.width
+
+
+def observations_per_texel(capture: Capture) -> int:
+    """Observations a texel keeps for the refinement (its subset, or every image)."""
+    return min(capture.n_images, SPREAD + MIRROR + BRIGHT)
+
+
+def frames_bytes(capture: Capture) -> int:
+    """Peak bytes of texel_frames (budget.py): one block's N x M stacks, their gray copies
+    and the selection's (~150 B a texel-image: 2.7 GB measured for 8192 texels x 2,000
+    images), and per texel the Observations of its subset (Y, w, image: 10 B an
+    observation) and its frames."""
+    t = int(np.count_nonzero(capture.mask))
+    K = observations_per_texel(capture)
+    return int(min(t, block_texels(capture)) * capture.n_images * 150 + t * (K * 10 + 200))
+
+
+def _blocks_done(progress, done, total):
+    progress("frames", done / total, f"Ward fit: block {done}/{total}")
 
 
 def frame_error(f, B: np.ndarray, obs: Observations, level: str) -> tuple[refine.GrayModel, float]:
@@ -74,9 +184,26 @@ def _refined(step, done, total):
     step("refine", done / total, f"refine {done}/{total}")
 
 
+def refine_block(block: RowBlock, width: int, model: refine.GrayModel, obs: Observations,
+                 B: np.ndarray, free: np.ndarray, n_angles: int) -> tuple[np.ndarray, np.ndarray]:
+    """Section 5, step 3 on the texels of one block of rows: (frames, cost after) of the
+    Observations' texels in it (refine.refine_range)."""
+    lo, hi = np.searchsorted(obs.index, block.flat_range(width))
+    return refine.refine_range(model, obs, B, free, int(lo), int(hi), n_angles=n_angles, workers=1)
+
+
+def _refine_all(run, capture_shape, model, obs, B, free, n_angles, progress):
+    H, W = capture_shape
+    mask = np.zeros(H * W, bool)
+    mask[obs.index] = True
+    blocks = row_blocks(mask.reshape(H, W), REFINE_BLOCK)
+    parts = run.map(refine_block, blocks, W, model, obs, B, free, n_angles, progress=progress)
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
 def alternate(f, normals: np.ndarray, tangents: np.ndarray, obs: Observations, factor: Callable,
               opts: DecomposeOptions, anisotropic: bool, progress: Progress,
-              iteration_stages: list[tuple[str, float]]) -> tuple:
+              iteration_stages: list[tuple[str, float]], runner: Any = None) -> tuple:
     """Section 5, steps 2-3 repeated: from `f`, the capture factored in the Ward frames,
     refine every texel's normal (and, on the anisotropic grid, tangent) against the
     factored bases (normals/refine.py), factor again, until the error falls by less than
@@ -87,6 +214,7 @@ def alternate(f, normals: np.ndarray, tangents: np.ndarray, obs: Observations, f
     progress: the alternation's run; it gets the stages 'score' (the error in the Ward
     frames), then 'iteration 1' .. 'iteration N', each a sub-run of `iteration_stages`
     ((name, weight) of 'refine', the factor step's own stages and 'score').
+    runner: runs the refinement block by block of rows (refine_block; None: in process).
     Returns (factored, normals, tangents, record for tree.errors['normals']).
     """
     idx = obs.index
@@ -107,8 +235,12 @@ def alternate(f, normals: np.ndarray, tangents: np.ndarray, obs: Observations, f
     for n in iterations:
         step = progress.sub(f"iteration {n}", prefix=f"iteration {n}: ").plan(iteration_stages)
         step("refine", 0.0, f"{_trace_text(trace)}; refining the frames")
-        B, c1 = refine.refine_subset(model, obs, B, free, n_angles=n_angles,
-                                     progress=partial(_refined, step))
+        if runner is None:
+            B, c1 = refine.refine_subset(model, obs, B, free, n_angles=n_angles,
+                                         progress=partial(_refined, step))
+        else:
+            B, c1 = _refine_all(runner, normals.shape[:2], model, obs, B, free, n_angles,
+                                partial(_refined, step))
         refined.append(refine.rms(c1, obs))
         normals_n, tangents_n = frames_to_maps(B, normals, tangents, idx)
         f = factor(normals_n, tangents_n, step, f.K)

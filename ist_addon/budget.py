@@ -30,8 +30,8 @@ MiB = float(1 << 20)
 # Terms: a fixed BASE (interpreter, numpy, scipy, OIIO, the grid's full rows and levels:
 # 16 full anisotropic rows are 1.8M cells each), bytes per texel per matrix column
 # (observations mode: V, C and their accumulators; grid mode: the splat sums W, WV),
-# per texel per image, per texel per image with frames (Section 5 samples and the
-# gray observations kept for the refinement), per pixel of one image read.
+# per texel per image, per pixel of one image read; with frames, alternate.frames_bytes
+# (one block's Section 5 samples, the gray observations kept for the refinement).
 COEFF = {
     "base": 800 * MiB,
     "base_grid": 650 * MiB,
@@ -40,7 +40,6 @@ COEFF = {
     "sub_grid": 30.0,
     "grid_texel": 600.0,
     "texel_image": 14.0,
-    "normals": 60.0,
     "image": 40.0,
 }
 
@@ -167,7 +166,8 @@ def decompose_bytes(capture, opts, use_frames, n_rows):
     need += n_rows * 3 * n_img * 8          # full rows in observations mode (small)
     need += t * n_img * COEFF["texel_image"]
     if use_frames:
-        need += t * n_img * COEFF["normals"]
+        from .alternate import frames_bytes
+        need += frames_bytes(capture)
     return int(need)
 
 

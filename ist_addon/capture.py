@@ -622,12 +622,13 @@ def _lp_image(root, rel, lp, label):
 
 # ---------------------------------------------------------------- pixels
 
-def read_image(capture, entry):
+def read_image(capture, entry, rows=None):
     """(rgb, valid) of one entry: rgb float32 (H,W,3) linear radiance after colour decoding
     and division by exposure (not by light intensity); valid bool (H,W,3), False where an
-    integer channel is saturated (read-only; shared between float images)."""
+    integer channel is saturated (read-only; shared between float images).
+    rows=(r0, r1): only those image rows, (r1 - r0, W, 3), the same values bit for bit."""
     try:
-        img = read_pixels(entry.file, expect_size=(capture.width, capture.height))
+        img = read_pixels(entry.file, expect_size=(capture.width, capture.height), rows=rows)
         if not img.header.is_integer and not img.linear_ok:
             check_linear(entry.file, img.rgb)            # raises, with the counts
     except ImageReadError as exc:

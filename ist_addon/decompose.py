@@ -23,12 +23,13 @@ that one fraction rises steadily over the whole run, whatever the options.
 
 from dataclasses import asdict, dataclass, replace
 from functools import partial
-from typing import Callable, Optional, Union
+from typing import Any, Callable, Optional, Union
 
 import numpy as np
 
 from . import __version__
-from .alternate import alternate, texel_frames
+from .alternate import alternate, observations_per_texel, texel_frames
+from .blocks import DEFAULT_TEXELS_PER_BLOCK, runner_for
 from .budget import check_decompose
 from .errors import ISTError
 from .factor import Factorization, sacls
@@ -37,6 +38,7 @@ from .hints import Grid
 from .levels import grid_rows, tabular_bases, tree_levels
 from .matrix import ReflectanceMatrix, subsample
 from .model import Capture
+from .options import RUN_ONLY
 from .options import DecomposeOptions as Options  # the option table; importers keep the name
 from .progress import Progress, as_progress
 from .scores import (TERMS_ROWS, basis_energy, choose_terms, conserve_energy, grid_level_errors,
@@ -53,8 +55,7 @@ ANISO_ROWS = 16         # full rows on the 1.8M-cell anisotropic grid (memory: ~
 # TERMS_ROWS texels). Only their ratios matter: they place the stages on the one overall
 # fraction, and the heartbeat moves at the pace measured so far (progress.py).
 COST = {               # fixed,  texel-image, texel,  full row
-    "samples":         (0.01,   3e-7,        0.0,    0.0),
-    "ward":            (0.3,    1.07e-5,     0.0,    0.0),
+    "frames":          (3.0,    4.3e-6,      5e-4,   0.0),     # rows read, Ward fit on a subset, polish
     "read":            (0.05,   3e-7,        0.0,    0.0),     # the matrix's pass over the images
     "read_frames":     (0.05,   3e-6,        0.0,    0.0),     # the same in texel frames
     "fill":            (0.0,    0.0,         0.0,    0.025),   # grid mode: push-pull of full rows
@@ -88,6 +89,9 @@ def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) 
     cost = {name: (a + b * x[0] + c * x[1] + d * x[2]) * (k if name in PER_TERM else 1)
             for name, (a, b, c, d) in table.items()}
     cost["terms"] = opts.max_terms * (COST["terms"][0] + COST["terms"][2] * min(t, TERMS_ROWS))
+    seen = observations_per_texel(capture) / max(capture.n_images, 1)   # refinement: a subset
+    for name in ("refine", "score"):
+        cost[name] = COST[name][0] + (cost[name] - COST[name][0]) * seen
     if opts.levels == "tabular":
         cost["brdf"] = 0.0
     if not opts.pbr:
@@ -109,7 +113,7 @@ def stage_plan(capture: Capture, opts: Options, use_frames: bool, n_rows: int) -
     factor_stages += [("weights", c["weights"]), ("basis", c["basis"]), ("brdf", c["brdf"])]
     iteration = [("refine", c["refine"]), ("matrix", c["matrix"]), ("weights", c["weights"]),
                  ("basis", c["basis"]), ("brdf", c["brdf"]), ("score", c["score"])]
-    normals = [("samples", c["samples"]), ("ward", c["ward"])]
+    normals = [("frames", c["frames"])]
     run = factor_stages + [("errors", c["errors"])]
     if use_frames:
         run = [("normals", sum(w for _, w in normals))] + factor_stages + \
@@ -176,23 +180,28 @@ def _count(progress, stage, lo, hi, d, t):
 
 
 def _images_read(matrix, d, t):
-    """Progress of the matrix's pass over the images, then of the full rows' push-pull."""
-    matrix("read", d / t, f"image {d}/{t}")
+    """Progress of the matrix's pass over the images (block by block), then of the full
+    rows' push-pull."""
+    matrix("read", d / t, f"block {d}/{t} of texel rows")
     if d == t:
         matrix("fill", 0.0, "push-pull of the full rows")
 
 
 def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Optional[np.ndarray],
-           tangents: Optional[np.ndarray], progress: Progress, K: Optional[int] = None) -> Factored:
+           tangents: Optional[np.ndarray], progress: Progress, K: Optional[int] = None,
+           runner: Optional[Any] = None,
+           block_texels: int = DEFAULT_TEXELS_PER_BLOCK) -> Factored:
     """Steps 1-5 in the given frames (the matrix in grid mode when there are frames; K
-    given: no choice of K). progress reports matrix, terms, weights, basis and brdf."""
+    given: no choice of K). progress reports matrix, terms, weights, basis and brdf.
+    runner (blocks.py, default in process) runs the matrix's pass block by block."""
     use_frames = normals is not None
     matrix = progress.sub("matrix", label="matrix").plan(
         stage_plan(capture, opts, use_frames, n_rows)["matrix"])
     matrix("read", 0.0, f"reading {capture.n_images} images")
     sub, full = subsample(capture, n_columns=opts.n_columns, n_rows=n_rows, seed=opts.seed,
                           mode="grid" if use_frames else "auto", grid=grid if use_frames else None,
-                          normals=normals, tangents=tangents, progress=partial(_images_read, matrix))
+                          normals=normals, tangents=tangents, progress=partial(_images_read, matrix),
+                          runner=runner, texels_per_block=block_texels)
     matrix("fill", 1.0, f"{sub.V.shape[0]} x {sub.V.shape[1]} matrix, {full.V.shape[0]} full rows")
     # Step 2: the weights (Section 4.2.2).
     Vf, Cf = rows_for_fit(sub.V, sub.C, opts.color_on)
@@ -222,12 +231,14 @@ def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Op
     return Factored(sub, full, fit, K, scores, Vg, Cg, levels, weights, conf)
 
 
-def level_scores(f: Factored, capture: Capture, grid: Grid, progress) -> dict:
+def level_scores(f: Factored, capture: Capture, grid: Grid, progress,
+                 runner: Optional[Any] = None) -> dict:
     """The cosine-weighted RMS of each level (Section 7): on the full rows' observations,
-    or on their grid cells in grid mode. progress(done, total) after each level."""
+    or on their grid cells in grid mode (per-row work on `runner`). progress(done, total)."""
     if f.full.mode == "observations":
         return level_errors(f.levels, f.weights, capture, f.full, progress=progress)
-    return grid_level_errors(f.levels, f.weights, capture, f.full, grid, f.Vg, f.Cg, progress=progress)
+    return grid_level_errors(f.levels, f.weights, capture, f.full, grid, f.Vg, f.Cg,
+                             progress=progress, runner=runner)
 
 
 def shade_tree(f: Factored, opts: Options, capture: Capture, grid: Grid, errors: dict,
@@ -244,7 +255,8 @@ def shade_tree(f: Factored, opts: Options, capture: Capture, grid: Grid, errors:
                    "error_rows": int(f.full.V.shape[0])}
     if normal_record is not None:
         tree.errors["normals"] = normal_record
-    tree.options = {**asdict(opts), "terms": f.K, "terms_requested": opts.terms,
+    what = {k: v for k, v in asdict(opts).items() if k not in RUN_ONLY}   # not where it ran
+    tree.options = {**what, "terms": f.K, "terms_requested": opts.terms,
                     "grid": grid.to_dict(), "matrix_mode": f.sub.mode}
     tree.provenance = {"software": f"inverse-shade-trees {__version__}", "capture": str(capture.path),
                        "capture_hash": capture_hash, "n_images": capture.n_images,
@@ -256,13 +268,26 @@ def shade_tree(f: Factored, opts: Options, capture: Capture, grid: Grid, errors:
 
 def decompose(capture: Capture, opts: Optional[Options] = None,
               progress: Union[Progress, Callable[..., None], None] = None,
-              capture_hash: Optional[str] = None) -> ShadeTree:
+              capture_hash: Optional[str] = None,
+              block_texels: int = DEFAULT_TEXELS_PER_BLOCK,
+              runner: Optional[Any] = None) -> ShadeTree:
     """Decompose a loaded Capture into a ShadeTree (levels down to opts.levels).
 
     progress: a progress.Progress (the pipeline declares its stages on it), or an old
-    style callback(stage, fraction, message='', objective=None), or None."""
+    style callback(stage, fraction, message='', objective=None), or None.
+    The per-texel work runs in blocks of about block_texels texels (blocks.py) on
+    `runner`, or on one for opts.scheduler for this call; neither changes the tree."""
     opts = (opts or Options()).validate()      # a checked copy: the caller's options stay as given
     check_decompose(capture, opts)             # refuse a run that cannot fit in memory
+    if runner is not None:
+        return _decompose(capture, opts, progress, capture_hash, runner, block_texels)
+    with runner_for(opts.scheduler, opts.workers) as runner:      # a bad scheduler: before any work
+        return _decompose(capture, opts, progress, capture_hash, runner, block_texels)
+
+
+def _decompose(capture: Capture, opts: Options, progress, capture_hash: Optional[str],
+               runner: Any, block_texels: int) -> ShadeTree:
+    """decompose() with its runner."""
     use_frames = opts.normals == "on" or (opts.normals == "auto" and not capture.planar)
     if not capture.planar and not use_frames:
         raise ISTError(f"{capture.path}: the sample is not planar ({capture.layout} layout), so every "
@@ -274,22 +299,22 @@ def decompose(capture: Capture, opts: Optional[Options] = None,
     n_rows = min(opts.n_rows, ANISO_ROWS) if aniso else opts.n_rows
     plan = stage_plan(capture, opts, use_frames, n_rows)
     run = as_progress(progress).plan(plan["run"])
-    factor_in = partial(factor, capture, opts, grid, n_rows)
+    factor_in = partial(factor, capture, opts, grid, n_rows, runner=runner, block_texels=block_texels)
 
     normals = tangents = normal_record = None
     if use_frames:                           # Section 5: frames, factor, refine and factor again
         frames = run.sub("normals", label="normals").plan(plan["normals"])
-        normals, tangents, obs = texel_frames(capture, frames, opts.tangent_axis)
+        normals, tangents, obs = texel_frames(capture, frames, opts.tangent_axis, runner=runner)
         f = factor_in(normals, tangents, run)
         f, normals, tangents, normal_record = alternate(
             f, normals, tangents, obs, factor_in, opts, aniso,
-            run.sub("alternation", label="normals"), plan["iteration"])
+            run.sub("alternation", label="normals"), plan["iteration"], runner=runner)
         del obs
     else:
         f = factor_in(None, None, run)
 
     run("errors", 0.0, "errors at each level")
-    errors = level_scores(f, capture, grid, partial(_count, run, "errors", 0.0, 1.0))
+    errors = level_scores(f, capture, grid, partial(_count, run, "errors", 0.0, 1.0), runner)
     tree = shade_tree(f, opts, capture, grid, errors, normals, tangents, normal_record, capture_hash)
     run("errors", 1.0, "errors at each level" if opts.pbr else "done")
     if opts.pbr:

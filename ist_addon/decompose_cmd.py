@@ -120,26 +120,32 @@ def run(args):
 def _run(args):
     from pathlib import Path
 
+    from .blocks import runner_for
     from .capture import capture_hash, load_capture
     from .decompose import decompose
     from .istfile import save_tree
 
     out = Path(args.out)
-    opts = DecomposeOptions.from_args(args)      # decompose() validates it
+    opts = DecomposeOptions.from_args(args).validate()
     capture = load_capture(args.capture)
     t0 = time.monotonic()
-    rep = Reporter(args.progress)
+    with runner_for(opts.scheduler, opts.workers) as runner:     # Dask: before any work
+        rep = Reporter(args.progress)
 
-    def work():
-        tree = decompose(capture, opts, progress=rep.progress.sub("decompose"),
-                         capture_hash=capture_hash(capture))
-        rep.progress("save", 0.0, f"writing {out}")
-        save_tree(tree, out)
-        rep.progress("save", 1.0, f"wrote {out}")
-        return tree
+        def work():
+            tree = decompose(capture, opts, progress=rep.progress.sub("decompose"),
+                             capture_hash=capture_hash(capture), runner=runner)
+            rep.progress("save", 0.0, f"writing {out}")
+            save_tree(tree, out)
+            rep.progress("save", 1.0, f"wrote {out}")
+            return tree
 
-    tree, rc = rep.run(work)
+        tree, rc = rep.run(work)
+        peaks = [] if rc else runner.worker_peaks()
     if rc:
         return rc
     print(summary(tree, out, time.monotonic() - t0))
+    if peaks:
+        print(f"  dask: workers={len(peaks)} rss_per_worker={max(peaks):.0f} MiB (peak of the "
+              f"largest; each: {', '.join(f'{p:.0f}' for p in peaks)}) on {opts.scheduler}")
     return 0

@@ -219,6 +219,17 @@ def _all_true(shape):
 _ALL_TRUE = {}
 
 
+def _read_rows(inp, spec, r0, r1, c0, c1, fmt):
+    """Rows [r0, r1) of channels [c0, c1): read_scanlines, or for a tiled file the rows of
+    tiles that cover them (read_scanlines on a tiled EXR crashes OpenImageIO 3.0)."""
+    th = int(spec.tile_height) if spec.tile_width else 0
+    if not th:
+        return inp.read_scanlines(0, 0, r0, r1, 0, c0, c1, fmt)
+    y0, y1 = r0 - r0 % th, min(spec.height, -(-r1 // th) * th)
+    pix = inp.read_tiles(0, 0, 0, spec.width, y0, y1, 0, 1, c0, c1, fmt)
+    return None if pix is None else np.asarray(pix).reshape(y1 - y0, spec.width, c1 - c0)[r0 - y0:r1 - y0]
+
+
 def read_pixels(path, expect_size=None, rows=None):
     """Read one image as ImageData. expect_size=(width, height) is checked before reading.
     rows=(r0, r1): only those scanlines (OpenImageIO read_scanlines; the same values as
@@ -255,7 +266,7 @@ def read_pixels(path, expect_size=None, rows=None):
                 r0, r1 = int(rows[0]), int(rows[1])
                 if not 0 <= r0 < r1 <= h.height:
                     raise ImageReadError(path, f"rows {r0}..{r1 - 1} outside the image's {h.height} rows")
-                pix, n_rows = inp.read_scanlines(0, 0, r0, r1, 0, c0, c1, fmt), r1 - r0
+                pix, n_rows = _read_rows(inp, spec, r0, r1, c0, c1, fmt), r1 - r0
             if pix is None or inp.has_error:
                 raise ImageReadError(
                     path, f"cannot decode pixels, file truncated or corrupt ({_first_line(inp.geterror(), path)})")

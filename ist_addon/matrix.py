@@ -19,8 +19,11 @@ are float32.  Two ways to define the angular cells:
   anisotropic 64 x 64 x 30 x 15) by push-pull with a Gaussian kernel (pushpull.py,
   Section 4.4.1).  Confidence: the clipped splat weight, 0 below the horizon.
 
-**Streaming and memory.**  Images are read one at a time (capture.read_image ->
-geometry.observe); apart from one image only output-sized accumulators are kept.  A
+**Streaming and memory.**  The pass over the images runs block by block of texel rows
+(blocks.row_blocks; on a blocks runner: in process or as Dask tasks, issue 16): a block's
+task reads only its rows of each image it needs (capture.read_image(rows=) ->
+geometry.observe) and keeps accumulators of its own texels, so a task's memory is
+bounded by the block size; the main process places each block's part by texel.  A
 full grid for every texel (45,000 cells x 3 x 262,144 texels = 141 GB for the paper's
 isotropic grid) cannot be held, so in grid mode with all texels only *subsampled*
 columns are kept; they are accumulated directly (order-0 Gaussian splat into the
@@ -43,10 +46,11 @@ between.
 """
 
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
+from .blocks import DEFAULT_TEXELS_PER_BLOCK, InProcess, RowBlock, row_blocks
 from .errors import ISTError
 from .grid import IsoGrid, make_grid, rusink_features
 from .hints import Grid, Progress
@@ -229,18 +233,18 @@ def _check_size(n, m, max_bytes, what, hint=None):
 
 
 class _Frames:
-    """Per-texel local frames for grid mode (planar: the sample frame)."""
+    """Per-texel local frames for grid mode (planar: the sample frame), of the image rows
+    from r0 on (a block's rows, or the whole image)."""
 
-    def __init__(self, capture, normals, tangents):
+    def __init__(self, normals, tangents, r0=0):
         self.n = None if normals is None else np.asarray(normals, dtype=np.float64)
         self.t = None if tangents is None else np.asarray(tangents, dtype=np.float64)
-        if self.n is None and not capture.planar:
-            raise ISTError(f"{capture.path}: the sample is not planar; grid mode needs per-texel "
-                           "normals (Section 5)")
+        self.r0 = r0
 
     def local(self, v, r, c):
         if self.n is None and self.t is None:
             return np.asarray(v, dtype=np.float64)
+        r = r - self.r0
         n = np.array([0.0, 0.0, 1.0]) if self.n is None else self.n[r, c]
         if self.t is None:
             t = np.where(np.abs(n[..., :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
@@ -249,31 +253,15 @@ class _Frames:
         return to_frame(np.asarray(v, dtype=np.float64), n, t)
 
     def normals_rows(self, rows):
-        return None if self.n is None else self.n[rows].reshape(-1, 3)
+        if self.n is None:
+            return None
+        return self.n[rows.start - self.r0:rows.stop - self.r0].reshape(-1, 3)
 
 
-class _blocks:
-    """A column-major (m, n) accumulator kept as texel blocks of (m, <=block) arrays.
-
-    Writing one column (one image channel) is then contiguous; `finish` builds the
-    C-contiguous (n, m) matrix, freeing each block once copied, so the peak stays about
-    one output array plus one block.
-    """
-
-    def __init__(self, m, n, dtype, block=16384):
-        self.m, self.n = m, n
-        self.ranges = [(b, min(n, b + block)) for b in range(0, n, block)]
-        self.arrays = [np.zeros((m, b1 - b0), dtype) for b0, b1 in self.ranges]
-
-    def finish(self, dtype):
-        out = np.empty((self.n, self.m), dtype)
-        for i, (b0, b1) in enumerate(self.ranges):
-            a = self.arrays[i]
-            for s in range(0, b1 - b0, 256):           # cache-sized transposition tiles
-                e = min(b1 - b0, s + 256)
-                out[b0 + s:b0 + e] = a[:, s:e].T
-            self.arrays[i] = a = None
-        return out
+def _check_frames(capture, normals):
+    if normals is None and not capture.planar:
+        raise ISTError(f"{capture.path}: the sample is not planar; grid mode needs per-texel "
+                       "normals (Section 5)")
 
 
 def _observe_rows(capture, entry, rgb, valid, rows, normals):
@@ -282,83 +270,116 @@ def _observe_rows(capture, entry, rgb, valid, rows, normals):
                    normals=None if normals is None else normals.normals_rows(rows))
 
 
-def _denominator(capture, entry, rgb, valid):
+def _denominator(capture, entry):
     """Observations mode: E cos(theta_i) (3, 1) float32 of one image, the same for every
-    texel (one row of observe gives it), or None when its light or camera is below the
-    horizon (then V = 0 and C = 0 in its columns)."""
-    o = _observe_rows(capture, entry, rgb, valid, slice(0, 1), None)
+    texel (one row of observe gives it; no pixel enters it), or None when its light or
+    camera is below the horizon (then V = 0 and C = 0 in its columns)."""
+    row = np.zeros((1, capture.width, 3), np.float32)
+    o = _observe_rows(capture, entry, row, np.ones(row.shape, bool), slice(0, 1), None)
     if not (o.cos_i[0] > 0 and o.cos_o[0] > 0):
         return None
     return (o.E[0] * o.cos_i[0]).astype(np.float32)[:, None]        # as observe does
 
 
+# ---------------------------------------------------------------- one pass, block by block
+#
+# The pass over the images is split into blocks of capture rows (blocks.row_blocks): the
+# task of a block reads only its rows of each image it needs and returns its texels' part
+# of the matrices; the parts are placed by texel. Every texel's values come from the same
+# elementwise arithmetic, in image order, whatever the blocks or the runner.
+
+@dataclass
+class _Pass:
+    """What every block's task shares (sent once to each worker)."""
+
+    capture: Capture
+    mode: str                      # 'observations' | 'grid'
+    cols: Optional[np.ndarray]     # images / grid cells of matrix A; None: every grid cell
+    denoms: Optional[list] = None  # observations: _denominator of each image
+    grid: Optional[object] = None
+    sigma: float = 0.5
+    w_full: float = 1.0
+    pre: Optional[np.ndarray] = None      # grid: centre_preweight of the cells `cols`
+    horizon: Optional[np.ndarray] = None  # grid: horizon_ok of the cells `cols`
+
+
+@dataclass
+class _Job:
+    """One block's share: its rows, the texels of A and B in it (A None: every mask texel
+    of its rows), and its rows of the texel frames (grid mode)."""
+
+    block: RowBlock
+    texA: Optional[np.ndarray]
+    texB: np.ndarray
+    normals: Optional[np.ndarray] = None
+    tangents: Optional[np.ndarray] = None
+
+
 class _ImageColumns:
-    """Observations mode: V, C of a texel set over n_cols image columns, image by image.
+    """Observations mode: V, C of a block's texels over n_cols image columns, image by
+    image, column-major (m, n): one contiguous row per column, cheap writes per image."""
 
-    Accumulated column-major in texel blocks (_blocks: one contiguous row per column, cheap
-    writes per image), transposed to (texels, columns) at the end (peak ~ the output).
-    """
-
-    def __init__(self, capture, tex, n_cols):
-        H, W = capture.height, capture.width
-        flat = tex[:, 0].astype(np.int64) * W + tex[:, 1]
-        mask = capture.mask.reshape(-1)[flat]
-        whole = len(flat) == H * W and np.array_equal(flat, np.arange(H * W))
+    def __init__(self, capture, tex, lo, hi, n_cols):
+        W = capture.width
+        flat = (tex[:, 0].astype(np.int64) - lo) * W + tex[:, 1]
+        whole = len(flat) == (hi - lo) * W and np.array_equal(flat, np.arange(len(flat)))
         self.flat = None if whole else flat
+        mask = capture.mask[tex[:, 0], tex[:, 1]]
         self.inmask, self.all_in = mask[:, None], bool(mask.all())
-        self.V = _blocks(3 * n_cols, len(tex), np.float32)
-        self.C = _blocks(3 * n_cols, len(tex), bool)
+        self.V = np.zeros((3 * n_cols, len(tex)), np.float32)
+        self.C = np.zeros((3 * n_cols, len(tex)), bool)
 
     def put(self, j, rgbf, valf, denom):
         """Column j from one image: V = pixel / (E cos theta_i), C = valid and in the mask."""
         sl = slice(3 * j, 3 * j + 3)
-        flat = self.flat
-        for (b0, b1), vb, cb in zip(self.V.ranges, self.V.arrays, self.C.arrays):
-            px = rgbf[b0:b1] if flat is None else rgbf[flat[b0:b1]]
-            ok = valf[b0:b1] if flat is None else valf[flat[b0:b1]]
-            if not self.all_in:
-                ok = ok & self.inmask[b0:b1]
-            np.divide(px.T, denom, out=vb[sl])
-            cb[sl] = ok.T
-            if not ok.all():
-                vb[sl][~ok.T] = 0
-
-    def finish(self):
-        """(V, C) (texels, 3 n_cols) float32."""
-        self.flat = self.inmask = None
-        return self.V.finish(np.float32), self.C.finish(np.float32)
+        px = rgbf if self.flat is None else rgbf[self.flat]
+        ok = valf if self.flat is None else valf[self.flat]
+        if not self.all_in:
+            ok = ok & self.inmask
+        vb = self.V[sl]
+        np.divide(px.T, denom, out=vb)
+        self.C[sl] = ok.T
+        if not ok.all():
+            vb[~ok.T] = 0
 
 
-def _stream_observations(capture, cols, texA, texB, progress):
-    """Observations mode, one pass over the images: A = texA x images `cols`, B = texB x
-    every image (None if texB is None).  Images no output needs are not read."""
+def _block_texels(capture, job):
+    """(texels of A, texels of B, first row, end row) of a block: the rows they span."""
+    b = job.block
+    if job.texA is None:
+        r, c = np.nonzero(capture.mask[b.r0:b.r1])
+        texA = np.stack([r + b.r0, c], axis=1).astype(np.int32)
+    else:
+        texA = job.texA
+    rows = np.concatenate([texA[:, 0], job.texB[:, 0]])
+    if len(rows) == 0:
+        return texA, job.texB, b.r0, b.r0
+    return texA, job.texB, int(rows.min()), int(rows.max()) + 1
+
+
+def _observation_block(job, p):
+    """Observations mode, one block: (A, B) column-major (V, C) parts of its texels (B
+    None when the block holds no full-row texel). Reads rows of the images A needs, and
+    of every image when B does."""
     from .capture import read_image
-    n_img = capture.n_images
-    pos = -np.ones(n_img, dtype=np.int64)
-    pos[cols] = np.arange(len(cols))
-    accA = _ImageColumns(capture, texA, len(cols))
-    accB = None if texB is None else _ImageColumns(capture, texB, n_img)
-    for k, entry in enumerate(capture.entries):
-        if pos[k] < 0 and accB is None:
+    cap = p.capture
+    texA, texB, lo, hi = _block_texels(cap, job)
+    A = _ImageColumns(cap, texA, lo, hi, len(p.cols))
+    B = _ImageColumns(cap, texB, lo, hi, cap.n_images) if len(texB) else None
+    pos = -np.ones(cap.n_images, dtype=np.int64)
+    pos[p.cols] = np.arange(len(p.cols))
+    for k, entry in enumerate(cap.entries):
+        if hi == lo or (pos[k] < 0 and B is None):
             continue
-        rgb, valid = read_image(capture, entry)
-        denom = _denominator(capture, entry, rgb, valid)
+        rgb, valid = read_image(cap, entry, rows=(lo, hi))
+        denom = p.denoms[k]
         if denom is not None:
             rgbf, valf = rgb.reshape(-1, 3), valid.reshape(-1, 3)
             if pos[k] >= 0:
-                accA.put(pos[k], rgbf, valf, denom)
-            if accB is not None:
-                accB.put(k, rgbf, valf, denom)
-        if progress is not None:
-            progress(k + 1, n_img)
-    ang = observation_angles(capture)
-    A = ReflectanceMatrix(*accA.finish(), texA, np.asarray(cols, np.int64), "observations",
-                          ang[cols], info={"n_images": n_img})
-    B = None
-    if accB is not None:
-        B = ReflectanceMatrix(*accB.finish(), texB, np.arange(n_img, dtype=np.int64),
-                              "observations", ang, info={"n_images": n_img})
-    return A, B
+                A.put(pos[k], rgbf, valf, denom)
+            if B is not None:
+                B.put(k, rgbf, valf, denom)
+    return (A.V, A.C), None if B is None else (B.V, B.C)
 
 
 def _grid_angles(grid):
@@ -375,15 +396,8 @@ class _RawSamples:
 
     def __init__(self, tex, n_img):
         self.tex = tex
-        self.rows, self.inv = np.unique(tex[:, 0], return_inverse=True)
         self.wi, self.wo, self.f, self.c = (np.zeros((n_img, len(tex), 3), np.float32)
                                             for _ in range(4))
-
-    def _put(self, k, sel, o, q, r, c, frames):
-        self.wi[k, sel] = frames.local(o.wi[q], r, c)
-        self.wo[k, sel] = frames.local(o.wo[q], r, c)
-        self.f[k, sel] = o.f_r[q]
-        self.c[k, sel] = o.conf[q]
 
     def add_block(self, k, o, rs, width, frames):
         """Image k from its observation `o` over the image rows rs (a slice)."""
@@ -391,15 +405,20 @@ class _RawSamples:
         sel = np.nonzero((t[:, 0] >= rs.start) & (t[:, 0] < rs.stop))[0]
         if len(sel):
             tr, tc = t[sel, 0], t[sel, 1]
-            self._put(k, sel, o, (tr - rs.start) * width + tc, tr, tc, frames)
+            q = (tr - rs.start) * width + tc
+            self.wi[k, sel] = frames.local(o.wi[q], tr, tc)
+            self.wo[k, sel] = frames.local(o.wo[q], tr, tc)
+            self.f[k, sel] = o.f_r[q]
+            self.c[k, sel] = o.conf[q]
 
-    def add_image(self, capture, k, entry, rgb, valid, frames):
-        """Image k, observed on the image rows of the texels only."""
-        for ri, r in enumerate(self.rows):
-            sel = np.nonzero(self.inv == ri)[0]
-            o = _observe_rows(capture, entry, rgb, valid, slice(int(r), int(r) + 1), frames)
-            cc = self.tex[sel, 1]
-            self._put(k, sel, o, cc, np.full(len(cc), r), cc, frames)
+    @property
+    def arrays(self):
+        return self.wi, self.wo, self.f, self.c
+
+    def place(self, sel, arrays):
+        """A block's samples (its `arrays`) at the texels `sel`."""
+        for mine, part in zip(self.arrays, arrays):
+            mine[:, sel] = part
 
     def matrix(self, grid, angles, dw, info, chunk=8):
         """Every grid cell for every texel by the full push-pull (pushpull.resample)."""
@@ -420,23 +439,24 @@ class _RawSamples:
 
 
 class _SelectedCells:
-    """Every texel over selected grid cells, splatted image by image (order 0, no pull:
-    the cells are chosen where the data are dense, see select_cells)."""
+    """A block's texels over selected grid cells, splatted image by image (order 0, no
+    pull: the cells are chosen where the data are dense, see select_cells)."""
 
-    def __init__(self, capture, grid, cols, tex, sigma):
-        self.grid, self.cols, self.tex, self.sigma = grid, cols, tex, sigma
-        self.lut = -np.ones(grid.n_cells, dtype=np.int64)
-        self.lut[cols] = np.arange(len(cols))
-        self.W = np.zeros((len(tex), len(cols), 3), np.float32)
+    def __init__(self, p, tex, lo, hi, width):
+        self.grid, self.sigma = p.grid, p.sigma
+        self.lut = -np.ones(p.grid.n_cells, dtype=np.int64)
+        self.lut[p.cols] = np.arange(len(p.cols))
+        self.W = np.zeros((len(tex), len(p.cols), 3), np.float32)
         self.WV = np.zeros_like(self.W)
-        self.index = -np.ones((capture.height, capture.width), dtype=np.int64)
-        self.index[tex[:, 0], tex[:, 1]] = np.arange(len(tex))
+        index = -np.ones((hi - lo, width), dtype=np.int64)
+        index[tex[:, 0] - lo, tex[:, 1]] = np.arange(len(tex))
+        self.index, self.width = index.reshape(-1), width
 
     def add_block(self, o, rs, frames):
         """Splat the observation `o` of the image rows rs: g = f_r cos^2(theta_d) (step 0)."""
-        rr, cc = np.divmod(np.arange(o.n), self.index.shape[1])
+        rr, cc = np.divmod(np.arange(o.n), self.width)
         rr = rr + rs.start
-        ti = self.index[rr, cc]
+        ti = self.index
         idx = np.nonzero((ti >= 0) & np.any(o.conf > 0, axis=1))[0]
         if len(idx) == 0:
             return
@@ -447,51 +467,154 @@ class _SelectedCells:
                    g.periodic, self.lut, ti[idx], sigma=self.sigma,
                    pre=preweight(wi, wo).astype(np.float32))
 
-    def matrix(self, angles, dw, info):
-        """V = WV / W / cos^2(theta_d) of the cell centre; C = min(W / w_full, 1), 0 below
-        the horizon."""
+    def finish(self, p):
+        """(V, C) (texels, 3 n_cols): V = WV / W / cos^2(theta_d) of the cell centre;
+        C = min(W / w_full, 1), 0 below the horizon."""
         W, WV, self.W, self.WV = self.W, self.WV, None, None
-        cols, n = self.cols, len(self.tex)
+        n = len(W)
         V = np.divide(WV, W, out=np.zeros_like(WV), where=W > 0)
-        V /= centre_preweight(self.grid).astype(np.float32)[cols][None, :, None]
+        V /= p.pre[None, :, None]
         del WV
-        C = np.minimum(W / np.float32(info["w_full"]), 1.0)
+        C = np.minimum(W / np.float32(p.w_full), 1.0)
         del W
-        C *= horizon_ok(self.grid)[cols][None, :, None]
-        return ReflectanceMatrix(V.reshape(n, -1), C.reshape(n, -1), self.tex,
-                                 np.asarray(cols, np.int64), "grid", angles[cols], grid=self.grid,
-                                 dw=dw[cols], info=dict(info, order=0))
+        C *= p.horizon[None, :, None]
+        return V.reshape(n, -1), C.reshape(n, -1)
 
 
-def _stream_grid(capture, grid, cols, texA, texB, progress, sigma, w_full, order, frames,
-                 block_texels=1 << 16):
+def _grid_block(job, p):
+    """Grid mode, one block: (A, B) of its texels: A the (V, C) rows over the cells
+    p.cols, or raw samples (p.cols None: every cell, by push-pull later); B the raw
+    samples of its full-row texels (None without any)."""
+    from .capture import read_image
+    cap = p.capture
+    texA, texB, lo, hi = _block_texels(cap, job)
+    frames = _Frames(job.normals, job.tangents, job.block.r0)
+    n_img, W = cap.n_images, cap.width
+    sub = None if p.cols is None else _SelectedCells(p, texA, lo, hi, W)
+    rawA = _RawSamples(texA, n_img) if sub is None else None
+    rawB = _RawSamples(texB, n_img) if len(texB) else None
+    rs = slice(lo, hi)
+    for k, entry in enumerate(cap.entries if hi > lo else ()):
+        rgb, valid = read_image(cap, entry, rows=(lo, hi))
+        o = _observe_rows(cap, entry, rgb, valid, rs, frames)
+        for R in (rawA, rawB):
+            if R is not None:
+                R.add_block(k, o, rs, W, frames)
+        if sub is not None:
+            sub.add_block(o, rs, frames)
+    A = rawA.arrays if sub is None else sub.finish(p)
+    return A, None if rawB is None else rawB.arrays
+
+
+def _jobs(capture, texA, texB, normals, tangents, texels_per_block):
+    """The blocks' jobs, and where each block's texels of A and B go (index arrays)."""
+    H = capture.height
+    blocks = row_blocks(capture.mask, texels_per_block) or [RowBlock(0, H, 0)]
+    of_row = np.repeat(np.arange(len(blocks)), [b.r1 - b.r0 for b in blocks])
+    inB = of_row[texB[:, 0]] if texB is not None else np.zeros(0, np.int64)
+    inA = None if texA is None else of_row[texA[:, 0]]
+    jobs, posA, posB, start = [], [], [], 0
+    for j, b in enumerate(blocks):
+        if inA is None:                              # every mask texel, row-major
+            pa = np.arange(start, start + b.n_texels)
+            start += b.n_texels
+        else:
+            pa = np.nonzero(inA == j)[0]
+        pb = np.nonzero(inB == j)[0]
+        rows = slice(b.r0, b.r1)
+        jobs.append(_Job(b, None if inA is None else texA[pa],
+                         texB[pb] if texB is not None else np.zeros((0, 2), np.int32),
+                         None if normals is None else normals[rows],
+                         None if tangents is None else tangents[rows]))
+        posA.append(pa)
+        posB.append(pb)
+    return jobs, posA, posB
+
+
+def _place_columns(out, pos, part):
+    """out[pos] = part.T: a column-major (m, n) block into rows `pos`, in cache-sized tiles
+    (a slice when pos is a run of rows: no fancy-index copy)."""
+    n = part.shape[1]
+    run = n > 0 and int(pos[-1]) - int(pos[0]) == n - 1 and bool(np.all(np.diff(pos) == 1))
+    for s in range(0, n, 256):
+        e = min(n, s + 256)
+        rows = slice(int(pos[0]) + s, int(pos[0]) + e) if run else pos[s:e]
+        out[rows] = part[:, s:e].T
+
+
+def _one_pass(p, texA, texB, normals, tangents, runner, progress, texels_per_block, n_A):
+    """The pass over the images on `runner`, block by block: (A parts, B parts) placed.
+    Observations: ((VA, CA), (VB, CB)); grid: ((VA, CA) or raw A, raw B); B None if
+    texB is None. n_A: the rows of A (texA None: every mask texel)."""
+    cap = p.capture
+    jobs, posA, posB = _jobs(cap, texA, texB, normals, tangents, texels_per_block)
+    fn = _observation_block if p.mode == "observations" else _grid_block
+    n_img = cap.n_images
+    if p.mode == "observations" or p.cols is not None:
+        m = 3 * len(p.cols)
+        A = (np.empty((n_A, m), np.float32), np.empty((n_A, m), np.float32))
+    else:
+        A = _RawSamples(texA if texA is not None else _texels(cap, None), n_img)
+    if texB is None:
+        B = None
+    elif p.mode == "observations":
+        B = (np.zeros((len(texB), 3 * n_img), np.float32), np.zeros((len(texB), 3 * n_img), np.float32))
+    else:
+        B = _RawSamples(texB, n_img)
+    for i, (a, b) in (runner or InProcess()).imap(fn, jobs, p, progress=progress):
+        if p.mode == "observations":
+            for out, part in zip(A, a):
+                _place_columns(out, posA[i], part)
+            for out, part in zip(B or (), b or ()):
+                _place_columns(out, posB[i], part)
+        else:
+            if isinstance(A, _RawSamples):
+                A.place(posA[i], a)
+            else:
+                A[0][posA[i]], A[1][posA[i]] = a
+            if b is not None:
+                B.place(posB[i], b)
+    return A, B
+
+
+def _stream_observations(capture, cols, texA, texB, progress, runner, texels_per_block):
+    """Observations mode, one pass over the images: A = texA x images `cols`, B = texB x
+    every image (None if texB is None). texA None: every mask texel."""
+    n_img = capture.n_images
+    p = _Pass(capture, "observations", np.asarray(cols, np.int64),
+              denoms=[_denominator(capture, e) for e in capture.entries])
+    tA = _texels(capture, None) if texA is None else texA
+    (VA, CA), VB = _one_pass(p, texA, texB, None, None, runner, progress, texels_per_block, len(tA))
+    ang = observation_angles(capture)
+    A = ReflectanceMatrix(VA, CA, tA, p.cols, "observations", ang[p.cols], info={"n_images": n_img})
+    B = None
+    if texB is not None:
+        B = ReflectanceMatrix(*VB, texB, np.arange(n_img, dtype=np.int64), "observations", ang,
+                              info={"n_images": n_img})
+    return A, B
+
+
+def _stream_grid(capture, grid, cols, texA, texB, progress, sigma, w_full, order, normals,
+                 tangents, runner, texels_per_block):
     """Grid mode, one pass over the images: A = texA x grid cells `cols` (None: every cell,
     by the full push-pull), B = texB x every cell (None if texB is None)."""
-    from .capture import read_image
-    n_img, W = capture.n_images, capture.width
-    sub = None if cols is None else _SelectedCells(capture, grid, cols, texA, sigma)
-    raw = {} if sub is not None else {"A": _RawSamples(texA, n_img)}
-    if texB is not None:
-        raw["B"] = _RawSamples(texB, n_img)
-    step = max(1, block_texels // max(1, W))
-    blocks = [slice(r0, min(capture.height, r0 + step)) for r0 in range(0, capture.height, step)]
-    for k, entry in enumerate(capture.entries):
-        rgb, valid = read_image(capture, entry)
-        if sub is None:
-            for R in raw.values():
-                R.add_image(capture, k, entry, rgb, valid, frames)
-        else:
-            for rs in blocks:
-                o = _observe_rows(capture, entry, rgb, valid, rs, frames)
-                for R in raw.values():
-                    R.add_block(k, o, rs, W, frames)
-                sub.add_block(o, rs, frames)
-        if progress is not None:
-            progress(k + 1, n_img)
+    _check_frames(capture, normals)
+    normals = None if normals is None else np.asarray(normals, np.float64)
+    tangents = None if tangents is None else np.asarray(tangents, np.float64)
+    c = None if cols is None else np.asarray(cols, np.int64)
+    p = _Pass(capture, "grid", c, grid=grid, sigma=sigma, w_full=w_full,
+              pre=None if c is None else centre_preweight(grid).astype(np.float32)[c],
+              horizon=None if c is None else horizon_ok(grid)[c])
+    tA = _texels(capture, None) if texA is None else texA
+    A, B = _one_pass(p, texA, texB, normals, tangents, runner, progress, texels_per_block, len(tA))
     angles, dw = _grid_angles(grid), grid.dw()
-    info = {"n_images": n_img, "sigma": sigma, "w_full": w_full, "order": order}
-    A = raw["A"].matrix(grid, angles, dw, info) if sub is None else sub.matrix(angles, dw, info)
-    B = raw["B"].matrix(grid, angles, dw, info) if texB is not None else None
+    info = {"n_images": capture.n_images, "sigma": sigma, "w_full": w_full, "order": order}
+    if c is None:
+        A = A.matrix(grid, angles, dw, info)
+    else:
+        A = ReflectanceMatrix(A[0], A[1], tA, c, "grid", angles[c], grid=grid, dw=dw[c],
+                              info=dict(info, order=0))
+    B = B.matrix(grid, angles, dw, info) if texB is not None else None
     return A, B
 
 
@@ -517,7 +640,8 @@ def _columns(columns, n, what, select):
 
 def build_matrix(capture, mode="auto", grid=None, columns=None, rows=None, progress=None,
                  n_columns=50, sigma=0.5, w_full=1.0, order=1, normals=None, tangents=None,
-                 max_bytes=DEFAULT_MAX_BYTES):
+                 max_bytes=DEFAULT_MAX_BYTES, runner=None,
+                 texels_per_block=DEFAULT_TEXELS_PER_BLOCK):
     """Build the reflectance matrix of a capture by streaming its images once.
 
     mode: 'auto' (observations when capture.all_distant and capture.planar, else grid),
@@ -525,25 +649,30 @@ def build_matrix(capture, mode="auto", grid=None, columns=None, rows=None, progr
     'anisotropic' (grid mode only).  columns: None (every image / every grid cell),
     'subsample' (~n_columns spread cells, Section 4.4.2) or an array of image / cell
     indices (each gives 3 columns, one per channel).  rows: None (every mask texel),
-    flat texel indices or (n, 2) (row, col).  progress: callback(done, total).
+    flat texel indices or (n, 2) (row, col).  progress: callback(done, total) per block.
     sigma, w_full, order: push-pull kernel (pushpull.py).  normals, tangents: optional
     (H, W, 3) per-texel frames for grid mode.  Refuses (ISTError) if V and C would
     exceed max_bytes: grid mode over all texels needs columns='subsample'.
+    runner: a blocks runner (default in process); texels_per_block: the blocks' size
+    (blocks.row_blocks). Neither changes any value.
     """
     mode = _resolve_mode(capture, mode)
-    texA = _texels(capture, rows)
+    texA = None if rows is None else _texels(capture, rows)
+    n_A = int(np.count_nonzero(capture.mask)) if texA is None else len(texA)
+    run = (runner, texels_per_block)
     if mode == "observations":
         cols = _columns(columns, capture.n_images, "image",
                         lambda: select_observations(capture, n_columns))
-        _check_size(len(texA), 3 * len(cols), max_bytes, str(capture.path))
-        return _stream_observations(capture, cols, texA, None, progress)[0]
+        _check_size(n_A, 3 * len(cols), max_bytes, str(capture.path))
+        return _stream_observations(capture, cols, texA, None, progress, *run)[0]
     g = _grid_of(grid)
-    frames = _Frames(capture, normals, tangents)
+    _check_frames(capture, normals)
     cols = None if columns is None else _columns(
         columns, g.n_cells, "cell", lambda: select_cells(capture, g, n_columns, sigma, w_full))
-    _check_size(len(texA), 3 * (g.n_cells if cols is None else len(cols)), max_bytes,
+    _check_size(n_A, 3 * (g.n_cells if cols is None else len(cols)), max_bytes,
                 str(capture.path))
-    return _stream_grid(capture, g, cols, texA, None, progress, sigma, w_full, order, frames)[0]
+    return _stream_grid(capture, g, cols, texA, None, progress, sigma, w_full, order, normals,
+                        tangents, *run)[0]
 
 
 def subsample(capture: Capture, n_columns: int = 50, n_rows: int = 100, seed: int = 0,
@@ -551,23 +680,29 @@ def subsample(capture: Capture, n_columns: int = 50, n_rows: int = 100, seed: in
               progress: Optional[Progress] = None, sigma: float = 0.5, w_full: float = 1.0,
               order: int = 1, normals: Optional[np.ndarray] = None,
               tangents: Optional[np.ndarray] = None,
-              max_bytes: int = DEFAULT_MAX_BYTES) -> tuple[ReflectanceMatrix, ReflectanceMatrix]:
+              max_bytes: int = DEFAULT_MAX_BYTES, runner: Optional[Any] = None,
+              texels_per_block: int = DEFAULT_TEXELS_PER_BLOCK,
+              ) -> tuple[ReflectanceMatrix, ReflectanceMatrix]:
     """Section 4.4.2 in one pass over the images: returns (sub, full).
 
     sub: every mask texel x ~n_columns selected cells/observations (x 3 channels);
     full: n_rows random mask texels (numpy Generator(seed)) x every column.
+    The pass runs block by block on `runner` (blocks.py; default in process): each
+    block's task reads only its image rows. progress(done, total) per block.
     """
     mode = _resolve_mode(capture, mode)
-    texA = _texels(capture, None)
+    n_A = int(np.count_nonzero(capture.mask))
     texB = random_texels(capture, n_rows, seed)
+    run = (runner, texels_per_block)
     if mode == "observations":
         cols = select_observations(capture, n_columns)
-        _check_size(len(texA), 3 * len(cols), max_bytes, str(capture.path))
-        return _stream_observations(capture, cols, texA, texB, progress)
+        _check_size(n_A, 3 * len(cols), max_bytes, str(capture.path))
+        return _stream_observations(capture, cols, None, texB, progress, *run)
     g = _grid_of(grid)
-    frames = _Frames(capture, normals, tangents)
+    _check_frames(capture, normals)
     cols = select_cells(capture, g, n_columns, sigma=sigma, w_full=w_full)
-    _check_size(len(texA), 3 * len(cols), max_bytes, str(capture.path))
+    _check_size(n_A, 3 * len(cols), max_bytes, str(capture.path))
     _check_size(len(texB), 3 * g.n_cells, max_bytes, f"{capture.path}: full grid rows",
                 hint="pass a smaller n_rows or a larger max_bytes")
-    return _stream_grid(capture, g, cols, texA, texB, progress, sigma, w_full, order, frames)
+    return _stream_grid(capture, g, cols, None, texB, progress, sigma, w_full, order, normals,
+                        tangents, *run)

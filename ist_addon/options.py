@@ -236,7 +236,10 @@ class DecomposeOptions(_Table):
     lam: float = option(100.0, "Sparsity weight lambda, in units of var(V) (Section 4.2.2)",
                         "Sparsity (lambda)", flag="--lam", range=(0.0, None), soft_max=1000.0,
                         prop="lam")
-    mu: float = option(10.0, "Weights-sum-to-one weight mu, in units of var(V) (Section 4.2.2)",
+    # mu = lam by default: with mu < lam the sparsity term outweighs the sum-to-one term, the
+    # rows of W sum to ~0.75, and the energy-bounded bases cannot carry a bright material's
+    # highlight, which leaks into the others (README, "Sparsity and sum to one").
+    mu: float = option(100.0, "Weights-sum-to-one weight mu, in units of var(V) (Section 4.2.2)",
                        "Sum to One (mu)", flag="--mu", range=(0.0, None), soft_max=1000.0, prop="mu")
     seed: int = option(0, "Random seed of the factorization", "Seed", flag="--seed",
                        range=(0, None), prop="seed")
@@ -248,8 +251,11 @@ class DecomposeOptions(_Table):
     normals: str = option("auto", "Per-texel normal and tangent maps from a Ward fit (Tree 3, "
                                   "Section 5); auto: when the sample is not planar", "Normal Maps",
                           kind="enum", flag="--normals", choices=NORMALS, prop="normals")
+    # 0 by default (issue 16): on the synthetic embossed captures measured the refinements
+    # lowered the fit error and raised the normal error (128x128 x 400: 0.63 -> 0.78 deg in 3;
+    # a 128x128 crop of the 512x512 x 2,000 bench-scale capture: 0.40 -> 1.02 -> 1.16 deg)
     normal_iterations: int = option(
-        3, "Section 5 refinements of the frames against the factored bases after the Ward fit, "
+        0, "Section 5 refinements of the frames against the factored bases after the Ward fit, "
            "until the error stops falling (0: the Ward fit's frames)", "Normal Iterations",
         flag="--normal-iterations", range=(0, 20), prop="normal_iterations")
     normal_tol: float = option(0.01, "Stop refining when one refinement lowers the error by less "
@@ -268,6 +274,16 @@ class DecomposeOptions(_Table):
     pbr: bool = option(True, "Fit Blender's Principled BSDF to the bases at the end and write it "
                              "into the tree (pbr/: per-basis parameters, texel maps)", "PBR Fit",
                        flag="--no-pbr", prop="pbr")
+    # Where the run computes, not what (RUN_ONLY: never in tree.json; blocks.runner_for).
+    scheduler: str = option("none", "Where the per-texel work runs, block by block: "
+                                    "none (this process), local (a Dask LocalCluster of --workers "
+                                    "processes), processes (Dask's multiprocessing scheduler, "
+                                    "--workers processes) or tcp://HOST:PORT (a running Dask "
+                                    "scheduler; the capture must be on storage every worker "
+                                    "sees). The tree is the same", "Scheduler",
+                            flag="--scheduler", blank_default=True)
+    workers: int = option(2, "Worker processes of --scheduler local or processes", "Workers",
+                          flag="--workers", range=(1, None))
 
     def check_together(self):
         """lam > 0 needs mu > 0: the sparsity term alone has no minimum (factor.acls.check_scale
@@ -275,7 +291,12 @@ class DecomposeOptions(_Table):
         if self.lam > 0 and self.mu == 0:
             raise ISTError(f"mu = 0 with lam = {self.lam:g}: without the sum-to-one term the "
                            "sparsity term has no minimum and the weights collapse to zero "
-                           "(Section 4.2.2); give mu > 0 (default 10) or lam = 0 (plain ACLS)")
+                           "(Section 4.2.2); give mu > 0 (default 100) or lam = 0 (plain ACLS)")
+
+
+# Options that say where a decomposition runs, not what it computes: the tree must not
+# depend on them, so decompose.shade_tree leaves them out of tree.json.
+RUN_ONLY = ("scheduler", "workers")
 
 
 # ------------------------------------------------------------------ plan
@@ -359,4 +380,5 @@ class CaptureOptions(_Table):
 
 COMMANDS = {"decompose": DecomposeOptions, "plan": PlanOptions, "capture": CaptureOptions}
 
-__all__ = ["AUTO", "COMMANDS", "CaptureOptions", "DecomposeOptions", "PlanOptions", "Spec"]
+__all__ = ["AUTO", "COMMANDS", "RUN_ONLY", "CaptureOptions", "DecomposeOptions", "PlanOptions",
+           "Spec"]

@@ -83,7 +83,7 @@ def compare_terms(capture_path, max_terms, seed=0, normals=None, tangents=None, 
     frames on the isotropic grid, as decompose does; otherwise as decompose's default.
     """
     from .decompose import Options
-    from .factor import kmeans_reproject, nmf, pca, sacls
+    from .factor import kmeans_reproject, nmf, pca
     from .matrix import subsample
     from .report_terms import dominance, fit_rms, heldout_rms, split_columns
     from .report_ward import column_scale, matrix_rms, ward_curves

@@ -8,10 +8,11 @@ level_errors       the paper's cosine-weighted RMS (Section 7) of each level on 
                    rows' observations; grid_level_errors when only grid cells are kept
 """
 
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
+from .blocks import InProcess
 from .evaluate import eval_basis, eval_svbrdf, half_diff_coords
 from .hints import Grid
 from .hints import Progress as Counter
@@ -147,29 +148,57 @@ def conserve_energy(levels: dict[str, list[Basis]], weights: np.ndarray, grid: G
 
 # ---------------------------------------------------------------- errors (Section 7)
 
+ERROR_ROWS = 10          # full rows per task of grid_level_errors
+
+
+def _grid_row_errors(job: tuple, levels: dict[str, list[Basis]], wi: np.ndarray, wo: np.ndarray,
+                     cos_i: np.ndarray) -> dict:
+    """One task of grid_level_errors: {level: [(sq, ref, n) of each full row]} for the rows
+    of `job` = (their weights (K, n, 1, C), Vg, Cg)."""
+    weights, Vg, Cg = job
+    out = {}
+    for lv, bases in levels.items():
+        tree = ShadeTree(weights=weights, bases=bases, level=lv)
+        sums = []
+        for b in range(len(Vg)):
+            ok = Cg[b] > 0.5
+            cells = np.nonzero(ok.any(axis=1))[0]
+            pred = eval_svbrdf(tree, wi[cells], wo[cells], np.full(len(cells), b),
+                               use_tabular=(lv == "tabular"))
+            c = cos_i[cells, None]
+            acc = CosineRMS()
+            acc.add(Vg[b, cells] * c, pred * c, cos_i[cells], ok[cells])
+            sums.append((acc.sq, acc.ref, acc.n))
+        out[lv] = sums
+    return out
+
+
 def grid_level_errors(levels: dict[str, list[Basis]], weights: np.ndarray, capture: Capture,
                       full: ReflectanceMatrix, grid: Grid, Vg: np.ndarray, Cg: np.ndarray,
-                      progress: Optional[Counter] = None) -> dict:
+                      progress: Optional[Counter] = None, runner: Optional[Any] = None) -> dict:
     """Grid mode: cosine-weighted RMS of each level on the full rows' resampled cells with
-    confidence > 0.5 (E = 1), since the rows' raw samples are not kept.
-    progress(done, total) after each level."""
+    confidence > 0.5 (E = 1), since the rows' raw samples are not kept. The rows go in
+    tasks of ERROR_ROWS on `runner` (blocks.py; default in process), each with only its
+    rows' weights; their sums are added in row order, as one loop would.
+    progress(done, total) after each task."""
     wi, wo = grid.centre_dirs()
     cos_i = np.clip(wi[:, 2], 0.0, None)
     tex = full.texels[:, 0].astype(np.int64) * capture.width + full.texels[:, 1]
+    K = weights.shape[0]
+    flat_w = weights.reshape(K, -1, weights.shape[-1])
+    jobs = [(flat_w[:, tex[s:s + ERROR_ROWS]][:, :, None], Vg[s:s + ERROR_ROWS], Cg[s:s + ERROR_ROWS])
+            for s in range(0, len(tex), ERROR_ROWS)]
+    parts = (runner or InProcess()).map(_grid_row_errors, jobs, levels, wi, wo, cos_i,
+                                        progress=progress)
     out = {}
-    for i, (lv, bases) in enumerate(levels.items()):
-        tree = ShadeTree(weights=weights, bases=bases, level=lv)
+    for lv in levels:
         acc = CosineRMS()
-        for b in range(len(tex)):
-            ok = Cg[b] > 0.5
-            cells = np.nonzero(ok.any(axis=1))[0]
-            pred = eval_svbrdf(tree, wi[cells], wo[cells], np.full(len(cells), tex[b]),
-                               use_tabular=(lv == "tabular"))
-            c = cos_i[cells, None]
-            acc.add(Vg[b, cells] * c, pred * c, cos_i[cells], ok[cells])
+        for part in parts:
+            for sq, ref, n in part[lv]:
+                acc.sq += sq
+                acc.ref += ref
+                acc.n += n
         out[lv] = {"rms": acc.rms, "relative": acc.relative, "on": "grid cells, confidence > 0.5"}
-        if progress is not None:
-            progress(i + 1, len(levels))
     return out
 
 

@@ -13,7 +13,13 @@ of tree.json's options, each case still gives its pre-issue-12 hash
 (plain 5c2a6822..., normals 318068b1..., auto2d 4d64a0fa...).
 
 Re-recorded for issue 15: terms auto scores K by bi-cross-validation (scores.choose_terms),
-so auto2d's tree.json holds other terms_scores; its K (3) and every other file are unchanged."""
+so auto2d's tree.json holds other terms_scores; its K (3) and every other file are unchanged.
+
+Re-recorded for issues 15 and 16, two deliberate changes: the default mu is 100 (was 10;
+alone it gave plain 42b0707c..., and with `--mu 10` the previous hashes); and Tree 3 fits
+the Ward lobe on a subset of each texel's observations, polished on all of them, with no
+refinement iterations by default (tree.json's options of every case hold the new
+normal_iterations 0; the normals case passes --normal-iterations 1 and so still refines once)."""
 
 import subprocess
 import sys
@@ -28,11 +34,11 @@ from tree_hash import tree_hash  # noqa: E402
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "108bb121c24385af9394afcd620a00ec2e0c7c694a0d1ed2f2181490d03c5c03"),
+              "40c932d23b547e6ae154fb2a7794007a03e0979493eddde9de6acfd05bb15288"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "7080c58416b1883635102ae7f80250fe5f44fa6115758aacac66e1957ad50d67"),
+                "e1ee366b0e85095442ead4a05c429d5f1186f0b0593e91fc77fd257609cd5af2"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
-               "98039c06a9738a32a9e967ad54d9a79ccce78a65ddf84245b2073785f63a1533"),
+               "292fe0fa9468e40d3d23d687dd1be156ea5dcf05df350c66009788bc893b9eaf"),
 }
 
 

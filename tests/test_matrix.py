@@ -72,12 +72,15 @@ def test_observations_match_the_analytic_svbrdf(distant):
 def test_subsample_one_pass_spread_columns_and_random_rows(distant, monkeypatch):
     calls = []
     real = capture_mod.read_image
-    monkeypatch.setattr(capture_mod, "read_image", lambda cap, e: calls.append(e.index) or real(cap, e))
+    monkeypatch.setattr(capture_mod, "read_image", lambda cap, e, rows=None: calls.append(
+        (e.index, rows)) or real(cap, e, rows=rows))
     prog = []
     sub, full = subsample(distant, n_columns=20, n_rows=30, seed=4,
                           progress=lambda d, t: prog.append((d, t)))
-    assert sorted(calls) == list(range(distant.n_images))          # each image read once
-    assert prog[-1] == (distant.n_images, distant.n_images)
+    # one block (320 texels): each image read once, only the rows its texels span
+    r = np.nonzero(distant.mask.any(axis=1))[0]
+    assert calls == [(k, (r.min(), r.max() + 1)) for k in range(distant.n_images)]
+    assert prog == [(1, 1)]
     assert sub.V.shape == (int(distant.mask.sum()), 60)
     assert full.V.shape == (30, 3 * distant.n_images)
     # the specular-most observation is always taken; the spread covers theta_d widely

@@ -207,8 +207,10 @@ def test_the_table_imports_no_numpy():
 
 
 def test_tree_json_options_keep_their_names_and_order():
-    """decompose() stores asdict() of the options in tree.json: the keys of existing trees."""
-    assert list(asdict(options.DecomposeOptions())) == [
+    """decompose() stores asdict() of the options in tree.json, less the RUN_ONLY ones
+    (where the run computes: --scheduler, --workers): the keys of existing trees."""
+    assert options.RUN_ONLY == ("scheduler", "workers")
+    assert [k for k in asdict(options.DecomposeOptions()) if k not in options.RUN_ONLY] == [
         "terms", "levels", "color_on", "curves", "lam", "mu", "seed", "max_terms", "grid", "normals",
         "normal_iterations", "normal_tol", "tangent_axis", "n_columns", "n_rows", "conf_floor", "pbr"]
 

@@ -197,7 +197,8 @@ def test_decompose_with_normals_rises_steadily_with_an_eta(tmp_path):
     the whole Section 5 alternation; now no gap exceeds 5% of the run."""
     cap = make_capture(tmp_path / "cap", preset="demo", size=16, n_images=40, normals=True)
     proc = subprocess.run([sys.executable, "-m", "ist_addon", "decompose", str(cap), "-o",
-                           str(tmp_path / "t.ist"), "--normals", "on", "--progress", "json"],
+                           str(tmp_path / "t.ist"), "--normals", "on", "--normal-iterations", "3",
+                           "--progress", "json"],
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     recs = [json.loads(line) for line in proc.stderr.splitlines() if line.startswith("{")]

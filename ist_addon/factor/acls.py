@@ -67,7 +67,7 @@ def check_scale(lam, mu, cons):
             f"lam = {lam:g} with mu = 0: the sparsity term lam * sum_(i != j) w_i^2 (Section 4.2.2) "
             "has no minimum without the sum-to-one term, since scaling W down and H up leaves W H "
             "unchanged and lowers it without limit, so W collapses to zero; give mu > 0 "
-            "(the paper uses mu = 10 with lam = 100) or lam = 0 (plain ACLS)")
+            "(the default is mu = lam = 100) or lam = 0 (plain ACLS)")
 
 
 def data_stats(V, C, chunk_rows=CHUNK_ROWS):

@@ -264,8 +264,11 @@ def fit_colour(samples, sl, B, theta, use=None):
 # ---------------------------------------------------------------- driver
 
 def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iterations,
-               wide, use):
-    """Starts, best per texel, final LM and colour for the texels `sl` (see fit_ward)."""
+               wide, use, polish=None):
+    """Starts, best per texel, final LM and colour for the texels `sl` (see fit_ward).
+    polish: (samples, rows, Y, w, use, iterations) of every observation (at `rows` of
+    those samples) when `samples` is a subset of them: LM from the subset's optimum on
+    all, and the colour from all."""
     wi, wo = samples.directions(sl)
     if wi.ndim == 2 and wo.ndim == 2:
         cols = np.any(w > 0, axis=0)      # images no texel of the chunk uses: skip them
@@ -329,6 +332,11 @@ def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iter
         Bf[ib], thf[ib], cf[ib], itf[ib], cvf[ib] = (Br[better], thr[better], cr[better],
                                                      itr[better], cvr[better])
         start[ib] = RETRY_START
+    if polish is not None:
+        samples, sl, Yp, wp, use, n_it = polish
+        wi_p, wo_p = samples.directions(sl)
+        Bf, thf, cf, itp, cvf = lm_ward(Bf, thf, wi_p, wo_p, Yp, wp, **dict(run, iterations=n_it))
+        itf = itf + itp
     Bf, thf = canonical(Bf, thf, wide)
     rho_d, rho_s = fit_colour(samples, sl, Bf, thf, use)
     return Bf, thf, cf, itf, cvf, start, rho_d, rho_s
@@ -353,7 +361,7 @@ def _grid_starts(wi, wo, Y, w, normals, kd, alpha0, run, psis=(0.0, np.pi / 3, 2
 def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha0=(0.3, 0.12),
              trim=(0.1, 0.1), init_normals=None, chunk=1024, tol=1e-6, dtype=np.float32,
              tangent_axis="wide", max_angle=np.radians(65.0), min_samples=16, workers=None,
-             progress=None):
+             progress=None, lambert=None, subset=None, polish_iterations=12):
     """Fit the Ward + Lambert BRDF with free frame at every texel of `samples` (Section 5).
 
     Starts: (1) each normal start (Lambertian photometric stereo with `trim` = (dark,
@@ -374,12 +382,22 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
     tangent_axis: "wide" puts the tangent on the wider lobe axis (alpha_x >= alpha_y),
     "narrow" on the narrower one (alpha_x <= alpha_y, e.g. brushed metal with the
     tangent along the brushing direction).
+    lambert: optional (normals (N,3), rho_d (N,C)) of the Lambertian start, when they
+    were computed from more observations than `samples` holds (a subset, subset.py).
+    subset: optional (N,K) image indices per texel (subset.select; shared directions):
+    the starts and the LM (up to `iterations`) run on those observations only, then up
+    to `polish_iterations` LM iterations on all of them from that optimum, and the
+    colour from all (the subset alone, over-weighting the mirror configuration, left
+    the normals 3x worse).
     Returns a `WardFit`.
     """
     if tangent_axis not in ("wide", "narrow"):
         raise ValueError(f"tangent_axis must be 'wide' or 'narrow', got {tangent_axis!r}")
     Y_all, w_all = samples.gray()
-    n_l, rho_l, _ = lambertian_normals(samples, trim_dark=trim[0], trim_bright=trim[1])
+    if lambert is None:
+        n_l, rho_l, _ = lambertian_normals(samples, trim_dark=trim[0], trim_bright=trim[1])
+    else:
+        n_l, rho_l = (np.asarray(a, dtype=np.float64) for a in lambert)
     kd_all = 0.8 * rho_l.mean(axis=1) / np.pi
     use = None
     if max_angle is not None:
@@ -400,11 +418,24 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
     psis = np.arange(psi_starts) * np.pi / max(psi_starts, 1)
     run = dict(iterations=start_iterations, tol=tol, dtype=dtype)
 
+    fit_on, Y_fit, w_fit, use_fit = samples, Y_all, w_all, use
+    if subset is not None:
+        fit_on = samples.subset(subset)
+        Y_fit, w_fit = (np.take_along_axis(a, subset, axis=1) for a in (Y_all, w_all))
+        use_fit = None if use is None else np.take_along_axis(use, subset, axis=1)
+
     def one(sl):
-        res = _fit_chunk(samples, sl, Y_all[sl], w_all[sl], n_l[sl], kd_all[sl],
+        polish = None
+        if subset is not None:          # every observation the texel uses, chunk by chunk
+            rows = np.arange(sl.start, sl.stop)
+            pick = used_images(w_all[sl])
+            at = (lambda a: np.take_along_axis(a[sl], pick, axis=1))
+            polish = (samples.take(rows).subset(pick), slice(0, len(rows)), at(Y_all), at(w_all),
+                      None if use is None else at(use), polish_iterations)
+        res = _fit_chunk(fit_on, sl, Y_fit[sl], w_fit[sl], n_l[sl], kd_all[sl],
                          None if init_normals is None else init_normals[sl], psis, alpha0,
                          run, iterations, tangent_axis == "wide",
-                         None if use is None else use[sl])
+                         None if use_fit is None else use_fit[sl], polish)
         (out_B[sl], out_theta[sl], out_cost[sl], out_it[sl], out_conv[sl], out_start[sl],
          rho_d[sl], rho_s[sl]) = res
 
@@ -414,6 +445,15 @@ def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha
                    alpha_y=np.exp(out_theta[:, 3]), rms=np.sqrt(out_cost / n_conf),
                    iterations=out_it, converged=out_conv, start=out_start,
                    index=samples.index, shape=samples.shape)
+
+
+def used_images(w):
+    """(N, L) indices of the images each texel's fit uses (w > 0) first, in image order,
+    L the most any texel uses (the rest of a row: unused images, weight 0): the same
+    cost as all M images, without computing the zeros (grazing and unlit samples)."""
+    used = w > 0
+    L = max(int(used.sum(axis=1).max(initial=0)), 1)
+    return np.argsort(~used, axis=1, kind="stable")[:, :L]
 
 
 def _not_grazing(samples, n_ref, w, max_angle, min_samples):

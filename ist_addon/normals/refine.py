@@ -21,6 +21,7 @@ The trace the alternation reports is `rms`: sqrt(sum_pm w (Y - I')^2 / sum_pm w)
 """
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -35,28 +36,55 @@ EPS = 2e-3              # radians, forward-difference step
 
 @dataclass
 class Observations:
-    """Gray observations of N texels: Y, w (N,M) float32; wi, wo (M,3) or (N,M,3)."""
+    """Gray observations of N texels: Y, w (N,K) float32 and their directions: wi, wo
+    (M,3) shared by every texel, picked per texel by `image` (N,K) when it is given (a
+    subset of the M images, subset.py), or per texel (N,K,3)."""
 
     Y: np.ndarray
     w: np.ndarray
     wi: np.ndarray
     wo: np.ndarray
     index: np.ndarray       # (N,) flat texel indices
-    anisotropy: np.ndarray = None   # (N,) Ward-fit alpha ratio, if known
+    anisotropy: Optional[np.ndarray] = None   # (N,) Ward-fit alpha ratio, if known
+    image: Optional[np.ndarray] = None   # (N,K) image of each observation, if a subset
 
     @classmethod
-    def from_samples(cls, samples, anisotropy=None):
+    def from_samples(cls, samples, anisotropy=None, image=None, wi=None, wo=None):
+        """From a Samples; with image (N,K), its observations are those images of the
+        shared directions wi, wo (M,3) (samples holds only the subset)."""
         Y, w = samples.gray()
+        if image is None:
+            wi, wo = samples.wi, samples.wo
         return cls(Y=Y.astype(np.float32), w=w.astype(np.float32),
-                   wi=np.asarray(samples.wi, np.float32), wo=np.asarray(samples.wo, np.float32),
+                   wi=np.asarray(wi, np.float32), wo=np.asarray(wo, np.float32),
                    index=np.asarray(samples.index),
-                   anisotropy=np.ones(len(Y)) if anisotropy is None else np.asarray(anisotropy))
+                   anisotropy=np.ones(len(Y)) if anisotropy is None else np.asarray(anisotropy),
+                   image=image)
+
+    @classmethod
+    def concat(cls, parts):
+        """One Observations of the texels of `parts` in order (blocks of one capture: the
+        same shared directions, the same K)."""
+        first = parts[0]
+        cat = (lambda name: None if getattr(first, name) is None else
+               np.concatenate([getattr(p, name) for p in parts]))
+        shared = first.image is not None or first.wi.ndim == 2
+        return cls(Y=cat("Y"), w=cat("w"), wi=first.wi if shared else cat("wi"),
+                   wo=first.wo if shared else cat("wo"), index=cat("index"),
+                   anisotropy=cat("anisotropy"), image=cat("image"))
 
     def directions(self, sl):
+        if self.image is not None:
+            im = self.image[sl]
+            return self.wi[im], self.wo[im]
         pick = (lambda a: a if a.ndim == 2 else a[sl])
         return pick(self.wi), pick(self.wo)
 
     def take(self, sel):
+        if self.image is not None:
+            return Observations(Y=self.Y[sel], w=self.w[sel], wi=self.wi, wo=self.wo,
+                                index=self.index[sel], anisotropy=self.anisotropy[sel],
+                                image=self.image[sel])
         pick = (lambda a: a if a.ndim == 2 else a[sel])
         return Observations(Y=self.Y[sel], w=self.w[sel], wi=pick(self.wi), wo=pick(self.wo),
                             index=self.index[sel], anisotropy=self.anisotropy[sel])
@@ -234,6 +262,12 @@ def refine_subset(model, obs, B, free, **kw):
         sub = _Subset(model, sel)
         B[sel], _, cost[sel], _ = refine_frames(sub, obs.take(sel), B[sel], **kw)
     return B, cost
+
+
+def refine_range(model, obs, B, free, lo, hi, **kw):
+    """refine_subset on the texels [lo, hi) of obs (a block): (B, cost after) of those."""
+    rows = np.arange(lo, hi)
+    return refine_subset(_Subset(model, rows), obs.take(rows), B[lo:hi], free[lo:hi], **kw)
 
 
 class _Subset:

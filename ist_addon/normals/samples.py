@@ -49,6 +49,16 @@ class Samples:
                        index=self.index[sel], shape=self.shape,
                        cos_ref=None if self.cos_ref is None else self.cos_ref[sel])
 
+    def subset(self, image):
+        """Per texel the images `image` (N, K) only: a Samples with per-texel directions
+        (N, K, 3) (normals/subset.py chooses them)."""
+        image = np.asarray(image)
+        rows = np.arange(self.n_texels)[:, None]
+        pick = (lambda a: a[image] if a.ndim == 2 else a[rows, image])
+        return Samples(wi=pick(self.wi), wo=pick(self.wo), I=self.I[rows, image],
+                       conf=self.conf[rows, image], index=self.index, shape=self.shape,
+                       cos_ref=None if self.cos_ref is None else self.cos_ref[rows, image])
+
     def gray(self):
         """(Y, w): channel mean of I and a confidence that is 0 where any channel is 0
         (a sample with one saturated channel is dropped from the frame fit)."""
@@ -73,10 +83,12 @@ def unflatten(values, samples, fill=0.0):
     return out.reshape((H, W) + values.shape[1:])
 
 
-def gather_samples(capture, texels=None, keep_saturated=False, progress=None):
+def gather_samples(capture, texels=None, keep_saturated=False, progress=None, rows=None):
     """Read every image of `capture` into a `Samples` over the masked texels.
 
     texels: optional (H,W) bool selection or flat indices (intersected with the mask).
+    rows: optional slice of image rows: only those texels, and only those scanlines of
+    each image are read (capture.read_image's rows; a block of the per-texel stages).
     Confidence is that of geometry.observe: 0 where saturated, below the horizon of
     the sample plane, or outside the mask.  I is 0 where the confidence is 0, unless
     keep_saturated: then I keeps pixel / E of every sample (a clipped value where
@@ -95,6 +107,9 @@ def gather_samples(capture, texels=None, keep_saturated=False, progress=None):
         else:
             sel[t.reshape(-1)] = True
         keep &= sel
+    rs = slice(0, H) if rows is None else slice(rows.start, rows.stop)
+    keep[:rs.start * W] = False
+    keep[rs.stop * W:] = False
     index = np.nonzero(keep)[0]
     if index.size == 0:
         raise ISTError(f"{capture.path}: no texel selected (mask and selection are empty)")
@@ -105,19 +120,20 @@ def gather_samples(capture, texels=None, keep_saturated=False, progress=None):
     shared = capture.all_distant
     wi = np.zeros((M, 3) if shared else (N, M, 3), dtype=np.float32)
     wo = np.zeros_like(wi)
+    at = index - rs.start * W                  # the texels in the rows read
     for j, entry in enumerate(capture.entries):
-        rgb, valid = read_image(capture, entry)
-        obs = observe(capture, entry, rgb, valid)
+        rgb, valid = read_image(capture, entry, rows=(rs.start, rs.stop))
+        obs = observe(capture, entry, rgb, valid, rows=rs)
         if keep_saturated:
-            I[:, j] = rgb.reshape(-1, 3)[index] / obs.E[index]
+            I[:, j] = rgb.reshape(-1, 3)[at] / obs.E[at]
         else:
-            I[:, j] = obs.f_r[index] * obs.cos_i[index, None]
-        conf[:, j] = obs.conf[index]
-        cos_ref[:, j] = obs.cos_i[index]
+            I[:, j] = obs.f_r[at] * obs.cos_i[at, None]
+        conf[:, j] = obs.conf[at]
+        cos_ref[:, j] = obs.cos_i[at]
         if shared:
             wi[j], wo[j] = obs.wi[0], obs.wo[0]
         else:
-            wi[:, j], wo[:, j] = obs.wi[index], obs.wo[index]
+            wi[:, j], wo[:, j] = obs.wi[at], obs.wo[at]
         if progress is not None:
             progress(j + 1, M)
     return Samples(wi=wi, wo=wo, I=I, conf=conf, index=index, shape=(H, W), cos_ref=cos_ref)

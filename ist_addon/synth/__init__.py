@@ -5,6 +5,6 @@
 generator.py.  Presets: 'tiny' (tests), 'demo' (make demo), 'bench' (512x512x400).
 """
 
-from .generator import FORMATS, PRESETS, make_capture, render, texel_positions
+from .generator import FORMATS, PRESETS, make_capture, render, texel_positions, write_half_exr
 
-__all__ = ["FORMATS", "PRESETS", "make_capture", "render", "texel_positions"]
+__all__ = ["FORMATS", "PRESETS", "make_capture", "render", "texel_positions", "write_half_exr"]

@@ -101,7 +101,8 @@ def _prepare_out(out_dir, force):
     return out
 
 
-def _write_half_exr(path, a):
+def write_half_exr(path, a):
+    """Write an (H,W,3) or (H,W) image as a ZIP-compressed half-float EXR, atomically."""
     import OpenEXR
     a = np.ascontiguousarray(np.asarray(a, dtype=np.float16))
     channels = {"RGB": a} if a.ndim == 3 else {"Y": a}
@@ -120,7 +121,7 @@ def _write_image(path, rgb, fmt):
         write_exr(path, rgb)
         return 1.0
     if fmt == "exr-half":
-        _write_half_exr(path, np.minimum(rgb, 65000.0))
+        write_half_exr(path, np.minimum(rgb, 65000.0))
         return 1.0
     top = float(np.percentile(rgb, 99.0))
     exposure = 1.0 if top <= 0 else float(np.float32(1.0 / top))   # the top 1% clip
