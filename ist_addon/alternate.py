@@ -20,7 +20,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from .blocks import RowBlock, row_blocks, runner_for
+from .blocks import InProcess, RowBlock, row_blocks
 from .matrix import centre_dirs
 from .model import Capture
 from .normals import refine
@@ -111,11 +111,7 @@ def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide
     n_tex = int(np.count_nonzero(capture.mask))
     progress("frames", 0.0, f"Ward fit of {n_tex} texels in {len(blocks)} block(s)")
     report = partial(_blocks_done, progress)
-    if runner is None:
-        with runner_for(None) as run:
-            parts = run.map(frames_block, blocks, how, progress=report)
-    else:
-        parts = runner.map(frames_block, blocks, how, progress=report)
+    parts = (runner or InProcess()).map(frames_block, blocks, how, progress=report)
     obs = Observations.concat([p[2] for p in parts])
     shape = (capture.height * capture.width, 3)
     n, t = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
