@@ -14,6 +14,7 @@ factor(normals, tangents, progress, K) -> an object with .levels ({level: K Basi
 .weights ((K, H, W, C) maps) and .K.
 """
 
+import os
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Optional
@@ -35,11 +36,13 @@ from .progress import Progress
 
 ISO_REFINE_MAX_ANISOTROPY = 3.0   # Ward-fit alpha ratio above which isotropic bases do not refine
 SPREAD, MIRROR, BRIGHT = 48, 32, 8   # the Ward fit's observations per texel (subset.py)
-SUBSET_ITERATIONS, POLISH_ITERATIONS = 30, 12   # LM on the subset, then on every observation
+SUBSET_ITERATIONS, POLISH_ITERATIONS = 30, 8    # LM on the subset, then on every observation
+LAMBERT_IMAGES = 400             # images of the Lambertian start (lambert_images)
 MAX_ANGLE = np.radians(65.0)      # fit_ward's max_angle: grazing samples are not fitted
 BLOCK_BYTES = 1 << 27             # a block's N x M x 3 float32 stack I: 128 MiB (its
                                   # peak is ~12x that: conf, gray copies, the selection)
 SCANLINE_CHUNK = 16               # EXR ZIP compresses 16 scanlines together
+FRAME_THREADS = 2                 # frames_block threads in process (memory: frames_bytes)
 REFINE_BLOCK = 16384              # texels a block of refine_block
 MIN_BLOCKS = 16
 
@@ -74,7 +77,7 @@ def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray
     the subset) at the block's masked texels (Observations.index, flat)."""
     cap = how.capture
     full = gather_samples(cap, rows=slice(block.r0, block.r1))
-    n_l, rho_l, _ = lambertian_normals(full, trim_dark=0.1, trim_bright=0.1)
+    n_l, rho_l, _ = lambertian_normals(lambert_images(full), trim_dark=0.1, trim_bright=0.1)
     image = None
     if how.spread is not None:
         Y, w = full.gray()
@@ -83,6 +86,7 @@ def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray
                        max_angle=MAX_ANGLE)
         del Y, w
     fit = fit_ward(full, tangent_axis=how.tangent_axis, lambert=(n_l, rho_l), max_angle=MAX_ANGLE,
+                   workers=1,                    # the blocks run in parallel instead
                    iterations=SUBSET_ITERATIONS if image is not None else 100, subset=image,
                    polish_iterations=POLISH_ITERATIONS)
     if image is None:
@@ -99,6 +103,16 @@ def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray
     return n.astype(np.float32), t.astype(np.float32), obs
 
 
+def lambert_images(samples):
+    """The Samples the Lambertian start is fitted to (fit.py): at most LAMBERT_IMAGES
+    images, evenly spaced in image order (a start and a reference for the subsets:
+    photometric stereo needs far fewer than 2,000 lights)."""
+    M = samples.n_images
+    if M <= LAMBERT_IMAGES:
+        return samples
+    return samples.images(np.arange(LAMBERT_IMAGES) * M // LAMBERT_IMAGES)
+
+
 def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide",
                  runner: Any = None) -> tuple[np.ndarray, np.ndarray, Observations]:
     """Per-texel normal and tangent maps (H, W, 3) from a Ward + Lambert fit with the
@@ -111,7 +125,9 @@ def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide
     n_tex = int(np.count_nonzero(capture.mask))
     progress("frames", 0.0, f"Ward fit of {n_tex} texels in {len(blocks)} block(s)")
     report = partial(_blocks_done, progress)
-    parts = (runner or InProcess()).map(frames_block, blocks, how, progress=report)
+    if runner is None or isinstance(runner, InProcess):     # blocks on a thread per CPU
+        runner = InProcess(threads=frame_threads(capture))
+    parts = runner.map(frames_block, blocks, how, progress=report)
     obs = Observations.concat([p[2] for p in parts])
     shape = (capture.height * capture.width, 3)
     n, t = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
@@ -121,6 +137,12 @@ def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide
     progress("frames", 1.0, f"frames for {len(obs.index)} texels")
     H, W = capture.height, capture.width
     return n.reshape(H, W, 3), t.reshape(H, W, 3), obs
+
+
+def frame_threads(capture: Capture) -> int:
+    """Blocks of frames_block at a time in this process: one per CPU, at most
+    FRAME_THREADS (each holds its block's stacks, frames_bytes)."""
+    return max(1, min(os.cpu_count() or 1, FRAME_THREADS))
 
 
 def block_texels(capture: Capture) -> int:
@@ -140,13 +162,14 @@ def observations_per_texel(capture: Capture) -> int:
 
 
 def frames_bytes(capture: Capture) -> int:
-    """Peak bytes of texel_frames (budget.py): one block's N x M stacks, their gray copies
-    and the selection's (~150 B a texel-image: 2.7 GB measured for 8192 texels x 2,000
-    images), and per texel the Observations of its subset (Y, w, image: 10 B an
-    observation) and its frames."""
+    """Peak bytes of texel_frames (budget.py): per thread (frame_threads) one block's
+    N x M stacks, their gray copies and the fit's (~80 B a texel-image: 725 MiB
+    measured for 5,120 texels x 2,000 images), and per texel the Observations of its
+    subset (Y, w, image: 10 B an observation) and its frames."""
     t = int(np.count_nonzero(capture.mask))
     K = observations_per_texel(capture)
-    return int(min(t, block_texels(capture)) * capture.n_images * 150 + t * (K * 10 + 200))
+    per_block = min(t, block_texels(capture)) * capture.n_images * 80
+    return int(frame_threads(capture) * per_block + t * (K * 10 + 200))
 
 
 def _blocks_done(progress, done, total):

@@ -19,6 +19,7 @@ multiprocessing scheduler: --scheduler processes). fn must be a module-level fun
 deterministic (seeded inside): a retried block must give the same result.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Optional, Sequence
@@ -71,18 +72,36 @@ def row_blocks(mask: np.ndarray, texels_per_block: int = DEFAULT_TEXELS_PER_BLOC
 
 
 class InProcess:
-    """The default runner: every block in this process, in order."""
+    """The default runner: every block in this process, in order; with threads > 1,
+    that many blocks at a time on threads (numpy and OpenImageIO release the GIL in
+    their loops), the results still in order."""
 
     name = "in-process"
     n_workers = 1
 
+    def __init__(self, threads: int = 1):
+        self.threads = max(1, int(threads))
+
     def imap(self, fn: Callable, items: Sequence, *shared: Any,
              progress: Optional[Progress] = None) -> Iterator[tuple[int, Any]]:
         """(i, fn(items[i], *shared)) for each item, progress(done, total) after each."""
-        for i, item in enumerate(items):
-            yield i, fn(item, *shared)
+        if self.threads == 1 or len(items) < 2:
+            results: Iterator[Any] = (fn(item, *shared) for item in items)
+            yield from self._counted(results, len(items), progress)
+            return
+        with ThreadPoolExecutor(max_workers=self.threads) as pool:
+            try:
+                yield from self._counted(pool.map(lambda item: fn(item, *shared), items),
+                                         len(items), progress)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+    @staticmethod
+    def _counted(results: Iterator[Any], n: int, progress: Optional[Progress]):
+        for i, r in enumerate(results):
+            yield i, r
             if progress is not None:
-                progress(i + 1, len(items))
+                progress(i + 1, n)
 
     def map(self, fn: Callable, items: Sequence, *shared: Any,
             progress: Optional[Progress] = None) -> list:

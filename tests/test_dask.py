@@ -118,17 +118,18 @@ def test_a_tree3_from_a_cluster_is_the_same_tree(cluster, tmp_path):
     matrix in grid mode in the texel frames (splats per block, push-pull of the full rows)
     and the per-row grid-cell errors (scores.grid_level_errors) as tasks.
 
-    Bit-identical to an in-process run with one BLAS thread; within 1e-6 relative of one
-    with the machine's BLAS threads (here ~1e-12 in the normals' error trace, 1e-8 in a
-    tangent): the Ward fit and the refinement multiply matrices, and OpenBLAS sums in
+    Bit-identical to an in-process run when this process, too, runs one BLAS thread;
+    within 1e-6 relative of one with the machine's BLAS threads (here ~1e-12 in the
+    normals' error trace, 1e-8 in a tangent): the Ward fit, the refinement and the
+    tabular H-steps (in this process either way) multiply matrices, and OpenBLAS sums in
     another order with another thread count, while Dask's nanny starts every worker with
     OMP/OPENBLAS/MKL_NUM_THREADS=1 (workers on other CPUs would differ the same way)."""
     from threadpoolctl import threadpool_limits
     cap = load_capture(make_capture(tmp_path / "cap", preset="demo", n_images=32, size=12,
                                     normals=True, seed=0))
     kw = dict(normals="on", normal_iterations=1)
-    there = _tree(cap, tmp_path / "dask.ist", scheduler=cluster.scheduler.address, **kw)
     with threadpool_limits(limits=1):
+        there = _tree(cap, tmp_path / "dask.ist", scheduler=cluster.scheduler.address, **kw)
         assert _tree(cap, tmp_path / "one_thread.ist", **kw) == there
     _tree(cap, tmp_path / "here.ist", **kw)
     _close(tmp_path / "here.ist", tmp_path / "dask.ist")

@@ -19,7 +19,14 @@ Re-recorded for issues 15 and 16, two deliberate changes: the default mu is 100 
 alone it gave plain 42b0707c..., and with `--mu 10` the previous hashes); and Tree 3 fits
 the Ward lobe on a subset of each texel's observations, polished on all of them, with no
 refinement iterations by default (tree.json's options of every case hold the new
-normal_iterations 0; the normals case passes --normal-iterations 1 and so still refines once)."""
+normal_iterations 0; the normals case passes --normal-iterations 1 and so still refines once).
+
+Re-recorded for issue 16 (normals only): the Ward fit's frame transform is a batched matmul
+(was einsum) and its Jacobian is parameter-major, which moves the fixture's Ward normals
+by at most 0.045 degrees (median 3e-5; their error against the truth is unchanged, 4.483
+degrees mean); the tree factored in those frames then has a 1% different frame error
+(0.7737 against 0.7652), so the one refinement iteration this case asks for is kept
+where it was rejected before."""
 
 import subprocess
 import sys
@@ -36,7 +43,7 @@ CASES = {
     "plain": ([], ["--terms", "3"],
               "40c932d23b547e6ae154fb2a7794007a03e0979493eddde9de6acfd05bb15288"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "e1ee366b0e85095442ead4a05c429d5f1186f0b0593e91fc77fd257609cd5af2"),
+                "00bcc251a588ac622b3bba15895e04218865287b52eb0aac2acb3505937f6257"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "292fe0fa9468e40d3d23d687dd1be156ea5dcf05df350c66009788bc893b9eaf"),
 }

@@ -69,7 +69,7 @@ def test_analytic_jacobian_matches_finite_differences(setup):
         fd = (ip - im) / (2 * eps)
         scale = np.abs(fd).max()
         assert scale > 0
-        assert np.abs(fd - J[..., k]).max() < 1e-5 * scale, f"parameter {k}"
+        assert np.abs(fd - J[:, k]).max() < 1e-5 * scale, f"parameter {k}"
 
 
 def test_float32_evaluation_agrees_with_float64(setup):

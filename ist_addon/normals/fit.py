@@ -43,6 +43,9 @@ MAX_LOG_STEP = 2.0
 RETRY_FACTOR = 3.0        # retry texels whose RMS exceeds this times the chunk median ...
 RETRY_FRACTION = 0.05     # ... and is among this top fraction of the chunk
 RETRY_START = 99          # WardFit.start of a texel won by the retry
+LOBE_WIDEN, LOBE_EPS = 2.0, 1e-3   # lobe_reach: the lobe twice as wide, above 1e-3 of diffuse
+LOBE_MIN_COS = 0.2                 # ... and lights within ~78 degrees of the normal's horizon
+POLISH_ELEMENTS = 65536            # texels x observations of one polish LM (a few MB: in cache)
 
 
 @dataclass
@@ -103,13 +106,16 @@ def _take(x, idx):
     return x if x.ndim == 2 else x[idx]
 
 
-def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np.float32):
+def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np.float32,
+            diffuse=None):
     """Batched Levenberg-Marquardt on n texels (Section 5 fit).  B (n,3,3) frames and
     theta (n,4) log-parameters are updated in copies and returned with
     (cost (n,), iterations (n,), converged (n,)).
 
     wi, wo: (M,3) shared or (n,M,3); Y, w: (n,M) gray radiance and confidence.  Model
     and Jacobian are evaluated in `dtype`; the 7x7 systems and costs in float64.
+    diffuse: optional `DiffuseMoments` of further observations that the lobe does not
+    reach: their cost (I = k_d n.wi there) is added in closed form (polish_ward).
     A texel stops when an accepted step lowers its cost by less than `tol` (relative),
     or a step is below 1e-6 (radians / log units), or its damping saturates.
     """
@@ -120,6 +126,10 @@ def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np
     n = B.shape[0]
     I, Ja = _evaluate(B, theta, wi, wo, h, True)
     cost, ra = _cost(I, Y, w)
+    Ad = gd = None
+    if diffuse is not None:
+        cd, Ad, gd = diffuse.terms(B, theta)
+        cost = cost + cd
     lam = np.full(n, lam0)
     iters = np.zeros(n, dtype=np.int32)
     done = np.zeros(n, dtype=bool)
@@ -129,10 +139,12 @@ def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np
         if act.size == 0:
             break
         wa = w[act]
-        Jw = Ja * wa[..., None]
-        A = np.matmul(Jw.transpose(0, 2, 1), Ja).astype(np.float64)
-        g = np.matmul(Jw.transpose(0, 2, 1), ra[..., None])[..., 0].astype(np.float64)
+        Jw = Ja * wa[:, None, :]                        # J is (n, 7, M)
+        A = np.matmul(Jw, Ja.transpose(0, 2, 1)).astype(np.float64)
+        g = np.matmul(Jw, ra[..., None])[..., 0].astype(np.float64)
         del Jw
+        if Ad is not None:
+            A, g = A + Ad, g + gd
         d = np.einsum("npp->np", A)
         d = np.maximum(d, 1e-9 * d.max(axis=1, keepdims=True) + 1e-30)
         A_l = A + (lam[act][:, None] * d)[:, :, None] * eye
@@ -144,6 +156,9 @@ def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np
         I_new, J_new = _evaluate(B_new, th_new, _take(wi, act), _take(wo, act),
                                  _take(h, act), True)
         c_new, r_new = _cost(I_new, Y[act], wa)
+        if Ad is not None:
+            cd_new, Ad_new, gd_new = diffuse.take(act).terms(B_new, th_new)
+            c_new = c_new + cd_new
         c_old = cost[act]
         acc = c_new < c_old
         iters[act] += 1
@@ -151,6 +166,8 @@ def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np
         B[ia], theta[ia], cost[ia] = B_new[acc], th_new[acc], c_new[acc]
         lam[act] = np.where(acc, np.maximum(lam[act] * 0.3, 1e-7), np.minimum(lam[act] * 4.0, 1e8))
         Ja[acc], ra[acc] = J_new[acc], r_new[acc]
+        if Ad is not None:
+            Ad[acc], gd[acc] = Ad_new[acc], gd_new[acc]
         rel = (c_old - np.minimum(c_new, c_old)) / np.maximum(c_old, 1e-30)
         tiny = np.abs(step).max(axis=1) < 1e-6          # radians / log units
         small = (acc & (rel < tol)) | tiny | (lam[act] >= 1e8) | (c_old <= 1e-30)
@@ -158,7 +175,49 @@ def lm_ward(B, theta, wi, wo, Y, w, iterations=30, tol=1e-6, lam0=1e-2, dtype=np
         keep = ~small
         if not np.all(keep):
             act, Ja, ra = act[keep], Ja[keep], ra[keep]
+            if Ad is not None:
+                Ad, gd = Ad[keep], gd[keep]
     return B, theta, cost, iters, done
+
+
+@dataclass
+class DiffuseMoments:
+    """Second moments of a texel's observations where only the Lambertian term of the
+    Section 5 model is alive (the lobe is negligible there), in world coordinates:
+    M2 = sum w wi wi^T (n,3,3), m1 = sum w Y wi (n,3), m0 = sum w Y^2 (n,).  With
+    g = k_d n the model is I = g.wi, so their cost is g^T M2 g - 2 g.m1 + m0 for any
+    frame, without touching the observations again."""
+
+    M2: np.ndarray
+    m1: np.ndarray
+    m0: np.ndarray
+
+    @classmethod
+    def of(cls, wi, Y, w):
+        """From directions wi (n,M,3), gray radiance Y and weights w (n,M)."""
+        wi = np.asarray(wi, dtype=np.float64)
+        ww = np.asarray(w, dtype=np.float64)
+        Yw = ww * Y
+        M2 = np.matmul((wi * ww[..., None]).transpose(0, 2, 1), wi)
+        return cls(M2, np.einsum("nm,nmi->ni", Yw, wi), np.einsum("nm,nm->n", Yw, Y))
+
+    def take(self, idx):
+        return DiffuseMoments(self.M2[idx], self.m1[idx], self.m0[idx])
+
+    def terms(self, B, theta):
+        """(cost (n,), Gauss-Newton matrix (n,7,7), gradient (n,7)) at frames B and
+        log-parameters theta, in lm_ward's parameter order: the normal moves as
+        n + d_y t - d_x b (ward.py), and dg/dlog k_d = g."""
+        kd = np.exp(theta[:, W.P_KD])[:, None]
+        t, b, n = B[..., 0], B[..., 1], B[..., 2]
+        g = kd * n
+        M2g = np.einsum("nij,nj->ni", self.M2, g)
+        cost = np.einsum("ni,ni->n", g, M2g - 2 * self.m1) + self.m0
+        G = np.zeros((len(B), 3, W.N_PARAMS))
+        G[:, :, 0], G[:, :, 1], G[:, :, 3 + W.P_KD] = -kd * b, kd * t, g
+        A = np.matmul(G.transpose(0, 2, 1), np.matmul(self.M2, G))
+        grad = np.einsum("nip,ni->np", G, M2g - self.m1)
+        return np.maximum(cost, 0.0), A, grad
 
 
 # ---------------------------------------------------------------- starts
@@ -254,7 +313,13 @@ def nnls2(a11, a12, a22, b1, b2):
 
 def fit_colour(samples, sl, B, theta, use=None):
     """(rho_d, rho_s) (n,C) >= 0 per channel with frame and lobe widths fixed."""
-    a11, a12, a22, b1, b2 = colour_equations(samples, sl, B, theta, use)
+    rows = np.arange(samples.n_texels)[sl]
+    step = max(8, POLISH_ELEMENTS // max(samples.n_images, 1))     # pieces in cache
+    eq = [np.concatenate(p) for p in zip(*(
+        colour_equations(samples, rows[s:s + step], B[s:s + step], theta[s:s + step],
+                         None if use is None else use[s:s + step])
+        for s in range(0, len(rows), step)))]
+    a11, a12, a22, b1, b2 = eq
     # a tiny ridge: a lobe (or diffuse term) with negligible energy at the samples
     # must not take a huge coefficient to fit rounding noise
     kd, ks = nnls2(a11 + 1e-6 * a22, a12, a22 + 1e-6 * a11, b1, b2)
@@ -335,11 +400,68 @@ def _fit_chunk(samples, sl, Y, w, n_l, kd, init_normals, psis, alpha0, run, iter
     if polish is not None:
         samples, sl, Yp, wp, use, n_it = polish
         wi_p, wo_p = samples.directions(sl)
-        Bf, thf, cf, itp, cvf = lm_ward(Bf, thf, wi_p, wo_p, Yp, wp, **dict(run, iterations=n_it))
+        Bf, thf, cf, itp, cvf = polish_ward(Bf, thf, wi_p, wo_p, Yp, wp, dict(run, iterations=n_it))
         itf = itf + itp
     Bf, thf = canonical(Bf, thf, wide)
     rho_d, rho_s = fit_colour(samples, sl, Bf, thf, use)
     return Bf, thf, cf, itf, cvf, start, rho_d, rho_s
+
+
+def lobe_reach(B, theta, wi, wo, w, widen=LOBE_WIDEN, eps=LOBE_EPS):
+    """(n,M) bool: the observations (w > 0) where the Ward lobe of B, theta, widened
+    `widen` times, exceeds `eps` times the Lambertian term, or the light is within
+    acos(LOBE_MIN_COS) of the horizon (max(n.wi, 0) bends there): the rest are modelled
+    as purely diffuse by polish_ward."""
+    th = np.array(theta, dtype=np.float64)
+    kd = np.exp(th[:, W.P_KD])
+    th[:, W.P_KD] = -np.inf
+    th[:, W.P_AX:] += np.log(widen)
+    h = W.half_vectors(wi, wo).astype(np.float32)
+    wi32, wo32 = np.asarray(wi, np.float32), np.asarray(wo, np.float32)
+    wi_l = W.local(B, wi32)
+    spec = W.ward_radiance(wi_l, W.local(B, wo32), W.local(B, h), th)
+    ci = wi_l[..., 2]
+    near = (spec > eps * kd[:, None] * ci) | (ci < LOBE_MIN_COS)
+    return near & (np.asarray(w) > 0)
+
+
+def polish_ward(B, theta, wi, wo, Y, w, run):
+    """lm_ward on every observation of n texels (wi, wo (n,M,3)), from a good start:
+    the observations the lobe reaches (lobe_reach) are evaluated with the full model,
+    the others enter through their DiffuseMoments (exact for I = k_d n.wi), so each
+    iteration costs the lobe's observations, not all of them.  Texels run in pieces of
+    similar counts of used observations (each padded to its largest: a few texels that
+    keep every observation, see _not_grazing, would otherwise pad all) and of at most
+    POLISH_ELEMENTS texel-observations (in cache: 2.4x faster than 1024 texels at once).
+    Returns as lm_ward."""
+    n = len(B)
+    count = (np.asarray(w) > 0).sum(axis=1)
+    # counts rounded up a ladder 32 * 1.25^k: at most 25% padding in a piece
+    rung = np.ceil(np.log(np.maximum(count, 32) / 32) / np.log(1.25) - 1e-9).astype(np.int64)
+    out = (np.array(B, dtype=np.float64), np.array(theta, dtype=np.float64), np.zeros(n),
+           np.zeros(n, np.int32), np.zeros(n, bool))
+    for r in np.unique(rung):
+        group = np.nonzero(rung == r)[0]
+        step = max(8, POLISH_ELEMENTS // int(32 * 1.25 ** r))
+        for s in range(0, len(group), step):
+            idx = group[s:s + step]
+            res = _polish_piece(out[0][idx], out[1][idx], wi[idx], wo[idx], Y[idx], w[idx], run)
+            for o, v in zip(out, res):
+                o[idx] = v
+    return out
+
+
+def _polish_piece(B, theta, wi, wo, Y, w, run):
+    """polish_ward on one piece of texels."""
+    pick = used_images(w)                        # drop the padding of unused images
+    at = (lambda a: np.take_along_axis(a, pick if a.ndim == 2 else pick[..., None], axis=1))
+    wi, wo, Y, w = at(wi), at(wo), at(Y), at(w)
+    near = lobe_reach(B, theta, wi, wo, w)
+    far = DiffuseMoments.of(wi, Y, np.where(near, 0.0, w))
+    pick = used_images(near.astype(np.float32))
+    at = (lambda a: np.take_along_axis(a, pick if a.ndim == 2 else pick[..., None], axis=1))
+    return lm_ward(B, theta, at(wi), at(wo), at(Y), np.where(at(near), at(w), 0.0),
+                   diffuse=far, **run)
 
 
 def _grid_starts(wi, wo, Y, w, normals, kd, alpha0, run, psis=(0.0, np.pi / 3, 2 * np.pi / 3)):
@@ -361,7 +483,7 @@ def _grid_starts(wi, wo, Y, w, normals, kd, alpha0, run, psis=(0.0, np.pi / 3, 2
 def fit_ward(samples, *, iterations=100, start_iterations=5, psi_starts=6, alpha0=(0.3, 0.12),
              trim=(0.1, 0.1), init_normals=None, chunk=1024, tol=1e-6, dtype=np.float32,
              tangent_axis="wide", max_angle=np.radians(65.0), min_samples=16, workers=None,
-             progress=None, lambert=None, subset=None, polish_iterations=12):
+             progress=None, lambert=None, subset=None, polish_iterations=8):
     """Fit the Ward + Lambert BRDF with free frame at every texel of `samples` (Section 5).
 
     Starts: (1) each normal start (Lambertian photometric stereo with `trim` = (dark,
