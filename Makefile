@@ -87,10 +87,11 @@ bench-normals: $(STAMP)
 	$(PY) bench/bench_normals.py
 
 # Paper scale (issue 16): a cached 512x512, 2,000-image half-float capture, then
-# decompose --normals on end to end (SCHEDULER=local|processes|tcp://HOST:PORT: on Dask).
+# decompose --normals on end to end, by default on a pool of 2 local processes (SCHEDULER=none:
+# in one process; local|tcp://HOST:PORT: on Dask).
 # The last line has the wall time, peak RSS and normal error.
 bench-scale: $(STAMP)
-	$(PY) bench/bench_scale.py $(if $(SCHEDULER),--scheduler $(SCHEDULER))
+	$(PY) bench/bench_scale.py --scheduler $(or $(SCHEDULER),processes)
 
 # PBR round trips (issue 12): virtual gantry 32x32 -> decompose -> pbr -> Cycles, held-out
 # key light and a sky + point lights + cube scene; fit_tree K=4 at 256x256 timed. The

@@ -5,7 +5,8 @@ a synthetic capture at the paper's scale (Section 3: ~500 x 500 texels, thousand
 measurements): ist_addon.synth preset 'demo' (four materials, an embossed normal map)
 at 512 x 512 with 2,000 half-float EXR images, and prints the time that took. Then
 runs `python -m ist_addon decompose --normals on` on it end to end in a subprocess
-(with `--scheduler S` when given, or $SCHEDULER), and measures the wall time and the peak
+(with `--scheduler S`, or $SCHEDULER; by default `processes`, a pool of 2 local processes,
+the mode for this scale on one machine; `none` runs it in one process), and measures the wall time and the peak
 RSS of the whole run (resource.getrusage(RUSAGE_CHILDREN)) and the mean angle between
 the tree's normals and the true ones over the mask.
 
@@ -15,12 +16,13 @@ the tree's normals and the true ones over the mask.
 
 The last line is
 `bench-scale: seconds=<s> rss=<MiB> normal_err=<deg> workers=<n> rss_per_worker=<MiB>`
-(in process: workers=1 and rss_per_worker=rss).
+(in process: workers=1 and rss_per_worker=rss; rss is the largest process's peak).
 """
 
 import argparse
 import json
 import os
+import re
 import resource
 import shutil
 import subprocess
@@ -85,12 +87,17 @@ def decompose(capture, out, code, scheduler):
     print(f"decompose: {' '.join(cmd[1:])} (progress in {log})", flush=True)
     t = time.perf_counter()
     with open(log, "w") as err:
-        proc = subprocess.run(cmd, cwd=code, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        proc = subprocess.run(cmd, cwd=code, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
     seconds = time.perf_counter() - t
     if proc.returncode != 0:
         sys.exit(f"decompose failed ({proc.returncode}):\n{log.read_text()[-3000:]}")
     rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-    return seconds, rss
+    print(proc.stdout, end="")
+    m = re.search(r"workers=(\d+) rss_per_worker=(\d+) MiB \(peak of the largest; each: ([\d, ]+)\)",
+                  proc.stdout)
+    workers = (1, rss, []) if m is None else (int(m[1]), float(m[2]),
+                                              [float(x) for x in m[3].split(",")])
+    return seconds, rss, workers
 
 
 def normal_error(tree_path, capture):
@@ -111,20 +118,21 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--crop", type=int, default=0, help="run on N x N texels from CROP_AT")
     ap.add_argument("--code", type=Path, default=ROOT, help="checkout whose code runs decompose")
-    ap.add_argument("--scheduler", default=os.environ.get("SCHEDULER", ""),
-                    help="passed to decompose --scheduler (default: $SCHEDULER, else in process)")
+    ap.add_argument("--scheduler", default=os.environ.get("SCHEDULER") or "processes",
+                    help="passed to decompose --scheduler (default: $SCHEDULER, else processes: "
+                         "a pool of 2 local processes; none: in this process)")
     args = ap.parse_args()
     ensure_capture()
     cap = crop_capture(CAPTURE, args.crop) if args.crop else CAPTURE
     scheduler = args.scheduler
     out = CACHE / f"{cap.name}.{args.code.name or 'code'}.ist"
-    seconds, rss = decompose(cap, out, args.code.resolve(), scheduler)
+    seconds, rss, (workers, rss_worker, each) = decompose(cap, out, args.code.resolve(), scheduler)
     err, med, rec = normal_error(out, cap)
-    workers, rss_worker = 1, rss        # in process; a scheduler's figures come from task A
     print(f"decompose --normals on {cap.name} ({args.code}): {seconds:.1f} s, peak RSS "
-          f"{rss:.0f} MiB, normal error mean {err:.3f} deg (median {med:.3f}); alternation "
-          f"{rec.get('iterations')} iteration(s), kept {rec.get('kept')}; load average "
-          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+          f"{rss:.0f} MiB (the largest process; with the workers' peaks at most "
+          f"{rss + sum(sorted(each)[-workers:]):.0f} MiB together), normal error mean {err:.3f} "
+          f"deg (median {med:.3f}); alternation {rec.get('iterations')} iteration(s), kept "
+          f"{rec.get('kept')}; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     print(f"bench-scale: seconds={seconds:.1f} rss={rss:.0f} normal_err={err:.3f} "
           f"workers={workers} rss_per_worker={rss_worker:.0f}")
 

@@ -14,7 +14,6 @@ factor(normals, tangents, progress, K) -> an object with .levels ({level: K Basi
 .weights ((K, H, W, C) maps) and .K.
 """
 
-import os
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, Callable, Optional
@@ -33,6 +32,7 @@ from .normals.samples import gather_samples
 from .normals.subset import select, spread_images
 from .options import DecomposeOptions
 from .progress import Progress
+from .threads import single_thread
 
 ISO_REFINE_MAX_ANISOTROPY = 3.0   # Ward-fit alpha ratio above which isotropic bases do not refine
 SPREAD, MIRROR, BRIGHT = 48, 32, 8   # the Ward fit's observations per texel (subset.py)
@@ -42,7 +42,6 @@ MAX_ANGLE = np.radians(65.0)      # fit_ward's max_angle: grazing samples are no
 BLOCK_BYTES = 1 << 27             # a block's N x M x 3 float32 stack I: 128 MiB (its
                                   # peak is ~12x that: conf, gray copies, the selection)
 SCANLINE_CHUNK = 16               # EXR ZIP compresses 16 scanlines together
-FRAME_THREADS = 2                 # frames_block threads in process (memory: frames_bytes)
 REFINE_BLOCK = 16384              # texels a block of refine_block
 MIN_BLOCKS = 16
 
@@ -125,9 +124,10 @@ def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide
     n_tex = int(np.count_nonzero(capture.mask))
     progress("frames", 0.0, f"Ward fit of {n_tex} texels in {len(blocks)} block(s)")
     report = partial(_blocks_done, progress)
-    if runner is None or isinstance(runner, InProcess):     # blocks on a thread per CPU
-        runner = InProcess(threads=frame_threads(capture))
-    parts = runner.map(frames_block, blocks, how, progress=report)
+    # one BLAS thread, as on Dask and pool workers: OpenBLAS's threads spin on these
+    # small products (4 paper-size blocks: 48.9 s with one, 51.4 s with two)
+    with single_thread():
+        parts = (runner or InProcess()).map(frames_block, blocks, how, progress=report)
     obs = Observations.concat([p[2] for p in parts])
     shape = (capture.height * capture.width, 3)
     n, t = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
@@ -137,12 +137,6 @@ def texel_frames(capture: Capture, progress: Progress, tangent_axis: str = "wide
     progress("frames", 1.0, f"frames for {len(obs.index)} texels")
     H, W = capture.height, capture.width
     return n.reshape(H, W, 3), t.reshape(H, W, 3), obs
-
-
-def frame_threads(capture: Capture) -> int:
-    """Blocks of frames_block at a time in this process: one per CPU, at most
-    FRAME_THREADS (each holds its block's stacks, frames_bytes)."""
-    return max(1, min(os.cpu_count() or 1, FRAME_THREADS))
 
 
 def block_texels(capture: Capture) -> int:
@@ -162,14 +156,13 @@ def observations_per_texel(capture: Capture) -> int:
 
 
 def frames_bytes(capture: Capture) -> int:
-    """Peak bytes of texel_frames (budget.py): per thread (frame_threads) one block's
-    N x M stacks, their gray copies and the fit's (~80 B a texel-image: 725 MiB
-    measured for 5,120 texels x 2,000 images), and per texel the Observations of its
-    subset (Y, w, image: 10 B an observation) and its frames."""
+    """Peak bytes of texel_frames (budget.py): one block's N x M stacks, their gray
+    copies and the fit's (~80 B a texel-image: 725 MiB measured for 5,120 texels x
+    2,000 images), and per texel the Observations of its subset (Y, w, image: 10 B an
+    observation) and its frames."""
     t = int(np.count_nonzero(capture.mask))
     K = observations_per_texel(capture)
-    per_block = min(t, block_texels(capture)) * capture.n_images * 80
-    return int(frame_threads(capture) * per_block + t * (K * 10 + 200))
+    return int(min(t, block_texels(capture)) * capture.n_images * 80 + t * (K * 10 + 200))
 
 
 def _blocks_done(progress, done, total):

@@ -14,12 +14,11 @@ blocks, and give the same tree.
             ...
 
 Runners: InProcess (the default), DaskRunner (a dask.distributed Client: --scheduler local
-or tcp://HOST:PORT; shared arguments sent once, retries), ProcessesRunner (Dask's
-multiprocessing scheduler: --scheduler processes). fn must be a module-level function and
+or tcp://HOST:PORT; shared arguments sent once, retries), ProcessesRunner (a pool of local
+processes: --scheduler processes). fn must be a module-level function and
 deterministic (seeded inside): a retried block must give the same result.
 """
 
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Optional, Sequence
@@ -72,36 +71,18 @@ def row_blocks(mask: np.ndarray, texels_per_block: int = DEFAULT_TEXELS_PER_BLOC
 
 
 class InProcess:
-    """The default runner: every block in this process, in order; with threads > 1,
-    that many blocks at a time on threads (numpy and OpenImageIO release the GIL in
-    their loops), the results still in order."""
+    """The default runner: every block in this process, in order."""
 
     name = "in-process"
     n_workers = 1
 
-    def __init__(self, threads: int = 1):
-        self.threads = max(1, int(threads))
-
     def imap(self, fn: Callable, items: Sequence, *shared: Any,
              progress: Optional[Progress] = None) -> Iterator[tuple[int, Any]]:
         """(i, fn(items[i], *shared)) for each item, progress(done, total) after each."""
-        if self.threads == 1 or len(items) < 2:
-            results: Iterator[Any] = (fn(item, *shared) for item in items)
-            yield from self._counted(results, len(items), progress)
-            return
-        with ThreadPoolExecutor(max_workers=self.threads) as pool:
-            try:
-                yield from self._counted(pool.map(lambda item: fn(item, *shared), items),
-                                         len(items), progress)
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
-
-    @staticmethod
-    def _counted(results: Iterator[Any], n: int, progress: Optional[Progress]):
-        for i, r in enumerate(results):
-            yield i, r
+        for i, item in enumerate(items):
+            yield i, fn(item, *shared)
             if progress is not None:
-                progress(i + 1, n)
+                progress(i + 1, len(items))
 
     def map(self, fn: Callable, items: Sequence, *shared: Any,
             progress: Optional[Progress] = None) -> list:
@@ -212,54 +193,88 @@ class DaskRunner:
 
 
 class ProcessesRunner:
-    """Blocks on Dask's multiprocessing scheduler (a pool of `n_workers` processes; no
-    retries: a killed process fails the run). Needs dask only, not distributed."""
+    """Blocks on a pool of `n_workers` local processes (concurrent.futures, spawned; no
+    Dask needed): the way to use every CPU of one machine (4 Ward-fit blocks of the
+    paper-size capture: 25.5 s on 2 processes, 48.9 s in process; 34.5 s on 2 threads,
+    which are not safe here besides: imageio silences fd 2 around each read; Dask's
+    multiprocessing scheduler ran them one at a time, 50.2 s).  Each map starts its own pool, whose
+    workers receive fn and the shared arguments once (the initializer) and run one BLAS
+    thread; a killed worker fails the run (no retry: that is the Dask runners' job)."""
 
     name = "processes"
 
     def __init__(self, n_workers: int):
-        self.n_workers = n_workers
+        self.n_workers = max(1, int(n_workers))
+        self._peaks: dict = {}
 
     def imap(self, fn: Callable, items: Sequence, *shared: Any,
              progress: Optional[Progress] = None) -> Iterator[tuple[int, Any]]:
-        """(i, fn(items[i], *shared)) in item order, once all are done."""
-        for i, r in enumerate(self.map(fn, items, *shared, progress=progress)):
-            yield i, r
+        """(i, fn(items[i], *shared)) in completion order, progress(done, total) after each."""
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+        items = list(items)
+        if not items:
+            return
+        pool = ProcessPoolExecutor(min(self.n_workers, len(items)),
+                                   mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_pool_start, initargs=(fn, shared))
+        futures = [pool.submit(_pool_call, item) for item in items]
+        index = {f: i for i, f in enumerate(futures)}
+        try:
+            for done, fut in enumerate(as_completed(futures), 1):
+                try:
+                    res, pid, peak = fut.result()
+                except BrokenProcessPool:
+                    raise ISTError("a worker process of --scheduler processes died (out of "
+                                   "memory?); fewer --workers, or --scheduler none") from None
+                self._peaks[pid] = max(peak, self._peaks.get(pid, 0.0))
+                yield index[fut], _result(res)
+                if progress is not None:
+                    progress(done, len(items))
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     def map(self, fn: Callable, items: Sequence, *shared: Any,
             progress: Optional[Progress] = None) -> list:
-        """[fn(item, *shared) for item in items]; progress(done, total) as tasks finish."""
-        import dask
-        from dask.callbacks import Callback
-        items = list(items)
-        tasks = [dask.delayed(_call, pure=False)(fn, item, *shared) for item in items]
-        count = [0]
-
-        def posttask(key, result, dsk, state, worker_id):
-            count[0] += 1
-            if progress is not None and count[0] <= len(items):
-                progress(count[0], len(items))
-
-        with Callback(posttask=posttask):
-            out = dask.compute(*tasks, scheduler="processes", num_workers=self.n_workers)
-        return [_result(r) for r in out]
+        """[fn(item, *shared) for item in items] in item order."""
+        return _in_order(self.imap(fn, items, *shared, progress=progress), len(items))
 
     def worker_peaks(self) -> list:
-        """Peak RSS of each pool process: not measured (the pool is dask's)."""
-        return []
+        """Peak RSS (MiB) of each pool process this runner started."""
+        return sorted(self._peaks.values())
+
+
+_POOL: dict = {}
+
+
+def _pool_start(fn: Callable, shared: tuple) -> None:
+    """A pool worker's initializer: its fn and shared arguments, one BLAS thread."""
+    _POOL["fn"], _POOL["shared"] = fn, shared
+    try:
+        from threadpoolctl import threadpool_limits
+        threadpool_limits(limits=1)
+    except ImportError:
+        pass
+
+
+def _pool_call(item: Any) -> tuple:
+    """(_call's result, pid, peak RSS MiB) of one item on a pool worker."""
+    import os
+    return _call(_POOL["fn"], item, *_POOL["shared"]), os.getpid(), _peak_rss_mib()
 
 
 @contextmanager
 def runner_for(scheduler: Optional[str] = None, workers: int = 2) -> Iterator[Any]:
     """A runner for `scheduler` (options.DecomposeOptions.scheduler): None or 'none' runs
-    in this process; 'local', 'processes' and 'tcp://HOST:PORT' on Dask (cluster.py).
+    in this process; 'processes' on a pool of local processes; 'local' and
+    'tcp://HOST:PORT' on Dask (cluster.py).
     A bad value, dask missing or an unreachable scheduler: ISTError, before any work."""
-    from .cluster import dask_client, need_dask, parse_scheduler
+    from .cluster import dask_client, parse_scheduler
     kind = parse_scheduler(scheduler)
     if kind == "none":
         yield InProcess()
     elif kind == "processes":
-        need_dask(str(scheduler), distributed=False)
         yield ProcessesRunner(int(workers))
     else:
         with dask_client(str(scheduler), int(workers)) as client:

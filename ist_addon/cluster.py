@@ -3,7 +3,7 @@
     none              this process (the default; the Blender extension runs so)
     local             a dask.distributed LocalCluster started for the run: --workers
                       processes of one thread each, closed at the end
-    processes         Dask's multiprocessing scheduler (blocks.ProcessesRunner)
+    processes         a pool of --workers local processes, no Dask (blocks.ProcessesRunner)
     tcp://HOST:PORT   a running `dask scheduler`, whose workers see the capture's files
 
 dask and distributed are command-line extras (requirements.txt), imported only here and
@@ -38,10 +38,10 @@ def parse_scheduler(value: Optional[str]) -> str:
     raise ISTError(f"scheduler must be none, local, processes or tcp://HOST:PORT; got {value!r}")
 
 
-def need_dask(scheduler: str, distributed: bool = True) -> None:
-    """ISTError unless dask (and distributed) can be imported."""
+def need_dask(scheduler: str) -> None:
+    """ISTError unless dask and distributed can be imported."""
     try:
-        for module in ("dask", "distributed") if distributed else ("dask",):
+        for module in ("dask", "distributed"):
             importlib.import_module(module)
     except ImportError as exc:
         raise ISTError(f"--scheduler {scheduler} needs dask and distributed ({exc.name} is not "

@@ -146,6 +146,7 @@ def _run(args):
         return rc
     print(summary(tree, out, time.monotonic() - t0))
     if peaks:
-        print(f"  dask: workers={len(peaks)} rss_per_worker={max(peaks):.0f} MiB (peak of the "
-              f"largest; each: {', '.join(f'{p:.0f}' for p in peaks)}) on {opts.scheduler}")
+        print(f"  {runner.name}: workers={runner.n_workers} rss_per_worker={max(peaks):.0f} MiB "
+              f"(peak of the largest; each: {', '.join(f'{p:.0f}' for p in peaks)}) on "
+              f"{opts.scheduler}")
     return 0

@@ -84,14 +84,22 @@ def directions(emitter, positions):
     return d / np.maximum(r, 1e-300)[:, None], r
 
 
-def observe(capture, entry, rgb, valid, rows=None, normals=None):
+def unit_normals(normals):
+    """(N, 3) float64 normals divided by their length (0 where it is 0), as observe uses them."""
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+
+
+def observe(capture, entry, rgb, valid, rows=None, normals=None, unit=False):
     """Reflectance samples f_r = pixel / (E cos theta_i) of one image (docs/capture-format.md,
     "Pixel model"), with confidence 0 where saturated, where the light or the camera is
     below the horizon (cos <= 0), outside the mask, or in a channel the light does not emit.
 
     rgb, valid: the whole image (H,W,3) from capture.read_image, or just the `rows` block.
     normals: optional (N,3) per-texel normals; cosines are then measured from them
-    instead of +z.
+    instead of +z. unit: the normals are unit_normals already (a stream of images over
+    the same rows normalizes them once).
     """
     rs = _rows(capture, rows)
     nrow = rs.stop - rs.start
@@ -104,7 +112,11 @@ def observe(capture, entry, rgb, valid, rows=None, normals=None):
         raise ValueError(f"rgb/valid must be ({capture.height} or {nrow}, {W}, 3), "
                          f"got {rgb.shape} and {valid.shape}")
     N = nrow * W
-    pos = texel_positions(capture, rs).reshape(N, 3)
+    size = _size(capture)                              # (refuses a missing size_m)
+    if entry.light.kind == "distant" and entry.view.kind == "distant":
+        pos = np.broadcast_to(0.0, (N, 3))             # distant: positions do not matter
+    else:
+        pos = plane_positions(capture.height, W, size, rs).reshape(N, 3)
     wi, r = directions(entry.light, pos)
     wo, _ = directions(entry.view, pos)
     if normals is None:
@@ -113,11 +125,11 @@ def observe(capture, entry, rgb, valid, rows=None, normals=None):
         n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
         if n.shape[0] != N:
             raise ValueError(f"normals must be ({N}, 3) for these rows, got {n.shape}")
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        n = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+        if not unit:
+            n = unit_normals(n)
         cos_i, cos_o = np.einsum("ij,ij->i", wi, n), np.einsum("ij,ij->i", wo, n)
     I = np.asarray(entry.intensity, dtype=np.float64)
-    E = np.broadcast_to(I, (N, 3)) if r is None else I[None, :] / (r * r)[:, None]
+    E = I if r is None else I[None, :] / (r * r)[:, None]     # (3,) or (N, 3)
     lit = (cos_i > 0) & (cos_o > 0)
     # A colour channel the light does not emit (E = 0) carries no information either.
     ok = valid.reshape(N, 3) & lit[:, None] & capture.mask[rs].reshape(N, 1) & (E > 0)
@@ -130,7 +142,7 @@ def observe(capture, entry, rgb, valid, rows=None, normals=None):
         wo=wo.astype(np.float32),
         cos_i=cos_i.astype(np.float32),
         cos_o=cos_o.astype(np.float32),
-        E=np.ascontiguousarray(E, dtype=np.float32),
+        E=np.ascontiguousarray(np.broadcast_to(E, (N, 3)), dtype=np.float32),
         f_r=f_r,
         conf=ok.astype(np.float32),
     )

@@ -55,8 +55,9 @@ from .errors import ISTError
 from .grid import IsoGrid, make_grid, rusink_features
 from .hints import Grid, Progress
 from .model import Capture
-from .pushpull import centre_preweight, horizon_ok, preweight, resample, splat, splat_into
-from .rusink import fold_phi_d, to_frame, to_rusink
+from .pushpull import (KeptTaps, centre_preweight, horizon_ok, preweight, resample, splat,
+                       splat_into)
+from .rusink import fold_phi_d, frame_axes, in_frame, to_rusink
 
 MODES = ("auto", "observations", "grid")
 DEFAULT_MAX_BYTES = 3 << 30      # refuse V + C larger than this (3 GiB)
@@ -234,28 +235,43 @@ def _check_size(n, m, max_bytes, what, hint=None):
 
 class _Frames:
     """Per-texel local frames for grid mode (planar: the sample frame), of the image rows
-    from r0 on (a block's rows, or the whole image)."""
+    from r0 on (a block's rows, or the whole image). The frames (t, b, n) are made once
+    (rusink.frame_axes); each image's directions are then three dot products a texel."""
 
     def __init__(self, normals, tangents, r0=0):
         self.n = None if normals is None else np.asarray(normals, dtype=np.float64)
-        self.t = None if tangents is None else np.asarray(tangents, dtype=np.float64)
+        t = None if tangents is None else np.asarray(tangents, dtype=np.float64)
         self.r0 = r0
-
-    def local(self, v, r, c):
-        if self.n is None and self.t is None:
-            return np.asarray(v, dtype=np.float64)
-        r = r - self.r0
-        n = np.array([0.0, 0.0, 1.0]) if self.n is None else self.n[r, c]
-        if self.t is None:
+        self.axes = self.unit = None
+        if self.n is None and t is None:
+            return
+        n = np.broadcast_to([0.0, 0.0, 1.0], t.shape) if self.n is None else self.n
+        if t is None:
             t = np.where(np.abs(n[..., :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        else:
-            t = self.t[r, c]
-        return to_frame(np.asarray(v, dtype=np.float64), n, t)
+        self.width = n.shape[1]
+        # (P, 3) each, stored component by component (contiguous columns for in_frame)
+        self.axes = [np.ascontiguousarray(a.reshape(-1, 3).T).T for a in frame_axes(n, t)]
+
+    def local(self, v, q):
+        """Directions v (m, 3) at the pixels q (flat indices, or a slice, from row r0)
+        in their texels' frames: (m, 3) float64."""
+        if self.axes is None:
+            return np.asarray(v, dtype=np.float64)
+        return in_frame(v, [a[q] for a in self.axes])
+
+    def pixels(self, r, c):
+        """Flat pixel indices (from row r0) of image rows r, columns c (None: no frames)."""
+        return None if self.axes is None else (np.asarray(r) - self.r0) * self.width + c
 
     def normals_rows(self, rows):
+        """The unit normals (geometry.unit_normals, made once) of the image rows `rows`."""
         if self.n is None:
             return None
-        return self.n[rows.start - self.r0:rows.stop - self.r0].reshape(-1, 3)
+        if self.unit is None:
+            from .geometry import unit_normals
+            self.unit = unit_normals(self.n)
+        w = self.n.shape[1]
+        return self.unit[(rows.start - self.r0) * w:(rows.stop - self.r0) * w]
 
 
 def _check_frames(capture, normals):
@@ -267,7 +283,7 @@ def _check_frames(capture, normals):
 def _observe_rows(capture, entry, rgb, valid, rows, normals):
     from .geometry import observe
     return observe(capture, entry, rgb, valid, rows=rows,
-                   normals=None if normals is None else normals.normals_rows(rows))
+                   normals=None if normals is None else normals.normals_rows(rows), unit=True)
 
 
 def _denominator(capture, entry):
@@ -406,8 +422,9 @@ class _RawSamples:
         if len(sel):
             tr, tc = t[sel, 0], t[sel, 1]
             q = (tr - rs.start) * width + tc
-            self.wi[k, sel] = frames.local(o.wi[q], tr, tc)
-            self.wo[k, sel] = frames.local(o.wo[q], tr, tc)
+            p = frames.pixels(tr, tc)
+            self.wi[k, sel] = frames.local(o.wi[q], p)
+            self.wo[k, sel] = frames.local(o.wo[q], p)
             self.f[k, sel] = o.f_r[q]
             self.c[k, sel] = o.conf[q]
 
@@ -446,26 +463,30 @@ class _SelectedCells:
         self.grid, self.sigma = p.grid, p.sigma
         self.lut = -np.ones(p.grid.n_cells, dtype=np.int64)
         self.lut[p.cols] = np.arange(len(p.cols))
+        self.taps = KeptTaps(self.lut, p.grid.shape, p.grid.periodic)
         self.W = np.zeros((len(tex), len(p.cols), 3), np.float32)
         self.WV = np.zeros_like(self.W)
         index = -np.ones((hi - lo, width), dtype=np.int64)
         index[tex[:, 0] - lo, tex[:, 1]] = np.arange(len(tex))
         self.index, self.width = index.reshape(-1), width
+        self.inside = self.index >= 0
 
     def add_block(self, o, rs, frames):
         """Splat the observation `o` of the image rows rs: g = f_r cos^2(theta_d) (step 0)."""
-        rr, cc = np.divmod(np.arange(o.n), self.width)
-        rr = rr + rs.start
-        ti = self.index
-        idx = np.nonzero((ti >= 0) & np.any(o.conf > 0, axis=1))[0]
+        c = o.conf
+        idx = np.nonzero(self.inside & ((c[:, 0] > 0) | (c[:, 1] > 0) | (c[:, 2] > 0)))[0]
         if len(idx) == 0:
             return
-        wi = frames.local(o.wi[idx], rr[idx], cc[idx])
-        wo = frames.local(o.wo[idx], rr[idx], cc[idx])
+        first = (rs.start - frames.r0) * self.width           # pixel 0 of o in the frames
+        if len(idx) == o.n:                # every pixel: slices, no gathers
+            q = slice(first, first + o.n)
+            wi, wo, f, rows = frames.local(o.wi, q), frames.local(o.wo, q), o.f_r, self.index
+        else:
+            wi, wo = frames.local(o.wi[idx], idx + first), frames.local(o.wo[idx], idx + first)
+            f, c, rows = o.f_r[idx], c[idx], self.index[idx]
         g = self.grid
-        splat_into(self.W, self.WV, g.coords(wi, wo), o.f_r[idx], o.conf[idx], g.shape,
-                   g.periodic, self.lut, ti[idx], sigma=self.sigma,
-                   pre=preweight(wi, wo).astype(np.float32))
+        splat_into(self.W, self.WV, g.coords(wi, wo), f, c, g.shape, g.periodic, self.lut, rows,
+                   sigma=self.sigma, pre=preweight(wi, wo).astype(np.float32), taps=self.taps)
 
     def finish(self, p):
         """(V, C) (texels, 3 n_cols): V = WV / W / cos^2(theta_d) of the cell centre;

@@ -276,9 +276,9 @@ class DecomposeOptions(_Table):
                        flag="--no-pbr", prop="pbr")
     # Where the run computes, not what (RUN_ONLY: never in tree.json; blocks.runner_for).
     scheduler: str = option("none", "Where the per-texel work runs, block by block: "
-                                    "none (this process), local (a Dask LocalCluster of --workers "
-                                    "processes), processes (Dask's multiprocessing scheduler, "
-                                    "--workers processes) or tcp://HOST:PORT (a running Dask "
+                                    "none (this process), processes (a pool of --workers local "
+                                    "processes: every CPU of this machine), local (a Dask "
+                                    "LocalCluster of --workers processes) or tcp://HOST:PORT (a running Dask "
                                     "scheduler; the capture must be on storage every worker "
                                     "sees). The tree is the same", "Scheduler",
                             flag="--scheduler", blank_default=True)

@@ -279,8 +279,91 @@ def _local_slope(inv_w, dxw, ww, fw, U, ridge, resid):
     return slope, rv
 
 
+class KeptTaps:
+    """The taps of splat_into that land on kept cells, listed by base cell; made once for
+    a stream of splat_into calls onto the same cells (matrix.py: every image of a block).
+
+    A sample at x has the base cell round(x) and the taps round(x) + o, |o| <= radius on
+    every axis (tap_offsets order).  Base cells are indexed on `shape` padded by `radius`
+    on the non-periodic axes (a base further out has no tap in the grid) and wrapped on
+    the periodic ones; base cell b holds entries start[b]:start[b + 1], in tap order: the
+    tap index, the accumulator column and the (wrapped) tap cell of each kept tap.
+    """
+
+    def __init__(self, cells, shape, periodic, radius=1):
+        self.shape = tuple(int(s) for s in shape)
+        self.periodic = tuple(bool(p) for p in periodic)
+        self.radius = int(radius)
+        D = len(self.shape)
+        self.pad = np.array([0 if self.periodic[a] else self.radius for a in range(D)])
+        self.padded = tuple(int(s) for s in np.array(self.shape) + 2 * self.pad)
+        self.cells = cells = np.asarray(cells)
+        flat = np.nonzero(cells >= 0)[0]
+        kept = np.stack(np.unravel_index(flat, self.shape), axis=1).astype(np.int64)
+        base, tap = [], []
+        for t, off in enumerate(tap_offsets(D, self.radius)):
+            b = kept - off + self.pad              # the base cells whose tap `off` is kept
+            for a in range(D):
+                if self.periodic[a]:
+                    b[:, a] %= self.shape[a]
+            base.append(np.ravel_multi_index(tuple(b.T), self.padded))
+            tap.append(np.full(len(b), t, dtype=np.int16))
+        base, tap = np.concatenate(base), np.concatenate(tap)
+        order = np.argsort(base, kind="stable")    # by base cell, in tap order within
+        n_taps = len(tap_offsets(D, self.radius))
+        self.tap = tap[order]
+        self.col = np.tile(cells[flat], n_taps)[order].astype(np.int64)
+        self.cell = np.tile(kept, (n_taps, 1))[order]
+        counts = np.bincount(base, minlength=int(np.prod(self.padded)))
+        self.start = np.concatenate([[0], np.cumsum(counts)])
+
+    def pairs(self, coords):
+        """(sample, tap, column, tap cell) of every tap of coords (N, D) on a kept cell,
+        tap by tap and in sample order within a tap (splat_into's order of addition)."""
+        n = len(coords)
+        ok = np.ones(n, dtype=bool)
+        odd = np.zeros(n, dtype=bool)
+        flat = np.zeros(n, dtype=np.int64)
+        for a, size in enumerate(self.padded):
+            x = coords[:, a]
+            k = np.rint(x).astype(np.int64)
+            if self.periodic[a]:
+                odd |= ~(np.abs(x) < 2.0 ** 52)    # non-finite or huge: checked tap by tap
+                k %= size
+            else:                                  # out of range (or not finite): no tap
+                k += self.pad[a]
+                ok &= (k >= 0) & (k < size)
+                np.clip(k, 0, size - 1, out=k)
+            flat *= size
+            flat += k
+        ok &= ~odd
+        j = np.nonzero(ok)[0]
+        first, stop = self.start[flat[j]], self.start[flat[j] + 1]
+        cnt = stop - first
+        e = np.arange(int(cnt.sum())) + np.repeat(first - (np.cumsum(cnt) - cnt), cnt)
+        parts = [(np.repeat(j, cnt), self.tap[e], self.col[e], self.cell[e])]
+        if odd.any():
+            parts.append(self._each_tap(coords, np.nonzero(odd)[0]))
+        j, tap, col, cell = (np.concatenate(p) for p in zip(*parts))
+        order = np.lexsort((j, tap))
+        return j[order], tap[order], col[order], cell[order]
+
+    def _each_tap(self, coords, idx):
+        """pairs() of the samples idx, trying every tap (splat_into's loop before the
+        lookup; for the samples the lookup cannot place)."""
+        base = np.rint(coords[idx]).astype(np.int64)
+        strides = np.array([int(np.prod(self.shape[a + 1:])) for a in range(len(self.shape))])
+        out = []
+        for t, off in enumerate(tap_offsets(len(self.shape), self.radius)):
+            k, inside = _taps_in_grid(base, off, self.shape, self.periodic)
+            col = self.cells[k[inside] @ strides]
+            hit = inside[col >= 0]
+            out.append((idx[hit], np.full(len(hit), t, dtype=np.int16), col[col >= 0], k[hit]))
+        return tuple(np.concatenate(p) for p in zip(*out))
+
+
 def splat_into(W, WV, coords, values, weights, shape, periodic, cells, rows, sigma=0.5,
-               radius=1, pre=None):
+               radius=1, pre=None, taps=None):
     """Order-0 Gaussian splat (step 1) added in place onto a chosen subset of the cells.
 
     For accumulating over a stream of images (matrix.py, Section 4.4.2 columns): W, WV
@@ -289,31 +372,29 @@ def splat_into(W, WV, coords, values, weights, shape, periodic, cells, rows, sig
     cell index or -1 for a cell not kept; rows (N,) the accumulator row of each sample;
     pre (N,) an optional factor on the values (the pre-weight cos^2(theta_d) of step 0).
     Each tap k of a sample adds w = float32(exp(-|k - x|^2 / (2 sigma^2)) weights) to W
-    and w values pre to WV, in float32 and in sample order.  |k - x| is taken to the
-    wrapped tap, so a tap across a periodic seam gets (almost) no weight, where `splat`
-    weights it by its distance across the seam.
+    and w values pre to WV, in float32, tap by tap and in sample order within a tap.
+    |k - x| is taken to the wrapped tap, so a tap across a periodic seam gets (almost) no
+    weight, where `splat` weights it by its distance across the seam.  Only the taps on
+    kept cells are visited (KeptTaps: taps, made here when not given, the same cells,
+    shape, periodic and radius).
     """
     if not (W.flags.c_contiguous and WV.flags.c_contiguous):
         raise ValueError("splat_into: W and WV must be C-contiguous accumulators")
     coords = np.asarray(coords, dtype=np.float64)
-    shape = tuple(int(s) for s in shape)
-    strides = np.array([int(np.prod(shape[a + 1:])) for a in range(len(shape))])
+    taps = KeptTaps(cells, shape, periodic, radius) if taps is None else taps
+    if (taps.shape, taps.periodic, taps.radius) != (tuple(int(s) for s in shape),
+                                                    tuple(bool(p) for p in periodic), radius):
+        raise ValueError("splat_into: taps were made for another grid or radius")
+    j, _, col, cell = taps.pairs(coords)
+    if len(j) == 0:
+        return
+    g = np.exp(-np.sum((cell - coords[j]) ** 2, axis=1) * (1.0 / (2 * sigma * sigma)))
     n_sel, nch = W.shape[1], W.shape[2]
-    Wf, WVf = W.reshape(-1, nch), WV.reshape(-1, nch)      # views: W, WV stay contiguous
-    base = np.rint(coords).astype(np.int64)
-    inv2s2 = 1.0 / (2 * sigma * sigma)
-    for off in tap_offsets(len(shape), radius):
-        k, inside = _taps_in_grid(base, off, shape, periodic)
-        col = cells[k[inside] @ strides]
-        hit = inside[col >= 0]
-        if len(hit) == 0:
-            continue
-        g = np.exp(-np.sum((k[hit] - coords[hit]) ** 2, axis=1) * inv2s2)
-        tgt = rows[hit] * n_sel + col[col >= 0]
-        w = (g[:, None] * weights[hit]).astype(np.float32)
-        np.add.at(Wf, tgt, w)
-        wv = w * values[hit]
-        np.add.at(WVf, tgt, wv if pre is None else wv * pre[hit, None])
+    tgt = rows[j] * n_sel + col
+    w = (g[:, None] * weights[j]).astype(np.float32)
+    np.add.at(W.reshape(-1, nch), tgt, w)                  # views: W, WV stay contiguous
+    wv = w * values[j]
+    np.add.at(WV.reshape(-1, nch), tgt, wv if pre is None else wv * pre[j, None])
 
 
 def _sum_pairs(a, axis):

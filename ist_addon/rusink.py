@@ -44,24 +44,33 @@ def to_rusink(wi, wo):
     dt = np.float32 if (wi.dtype == np.float32 and wo.dtype == np.float32) else np.float64
     wi = wi.astype(np.float64, copy=False)
     wo = wo.astype(np.float64, copy=False)
-    h = _normalize(wi + wo)
+    ix, iy, iz = wi[..., 0], wi[..., 1], wi[..., 2]
+    sx, sy, sz = ix + wo[..., 0], iy + wo[..., 1], iz + wo[..., 2]
+    n = sx * sx                                 # |wi + wo|, as np.linalg.norm sums it
+    n += sy * sy
+    n += sz * sz
+    n = np.sqrt(n)
+    d = np.where(n > 0, n, 1)
+    hx, hy, hz = sx / d, sy / d, sz / d
     # wi == -wo (exactly opposite) has no half vector; take the normal, theta_d = pi/2.
-    degenerate = np.linalg.norm(wi + wo, axis=-1) < 1e-12
+    degenerate = n < 1e-12
     if np.any(degenerate):
-        h = np.where(degenerate[..., None], np.array([0.0, 0.0, 1.0]), h)
-    theta_h = np.arccos(np.clip(h[..., 2], -1.0, 1.0))
-    phi_h = np.arctan2(h[..., 1], h[..., 0])
+        hx, hy, hz = (np.where(degenerate, c, a) for a, c in ((hx, 0.0), (hy, 0.0), (hz, 1.0)))
+    theta_h = np.arccos(np.clip(hz, -1.0, 1.0))
+    phi_h = np.arctan2(hy, hx)
     # d = R_y(-theta_h) R_z(-phi_h) wi
     cp, sp = np.cos(phi_h), np.sin(phi_h)
-    x1 = cp * wi[..., 0] + sp * wi[..., 1]
-    y1 = -sp * wi[..., 0] + cp * wi[..., 1]
-    z1 = wi[..., 2]
+    x1 = cp * ix
+    x1 += sp * iy
+    y1 = -sp * ix
+    y1 += cp * iy
     ct, st = np.cos(theta_h), np.sin(theta_h)
-    dx = ct * x1 - st * z1
-    dy = y1
-    dz = st * x1 + ct * z1
+    dx = ct * x1
+    dx -= st * iz
+    dz = st * x1
+    dz += ct * iz
     theta_d = np.arccos(np.clip(dz, -1.0, 1.0))
-    phi_d = np.arctan2(dy, dx)
+    phi_d = np.arctan2(y1, dx)
     return tuple(a.astype(dt, copy=False) for a in (theta_h, phi_h, theta_d, phi_d))
 
 
@@ -102,14 +111,40 @@ def unwarp_theta_h(u):
     return HALF_PI * u * u
 
 
+def frame_axes(normal, tangent):
+    """The orthonormal frame (t, b = n x t, n), each (..., 3) float64, of normals and
+    tangents (broadcast): n normalized, t Gram-Schmidt orthogonalized to n (to_frame's)."""
+    n = _normalize(np.asarray(normal, dtype=np.float64))
+    t = np.asarray(tangent, dtype=np.float64)
+    t = _normalize(t - np.sum(t * n, axis=-1, keepdims=True) * n)
+    return t, np.cross(n, t), n
+
+
+def _dot(v, a):
+    """sum(v * a, axis=-1) bit for bit (add.reduce starts from +0: `+ 0.0` keeps that for
+    -0), without the reduction's per-call cost."""
+    d = v[..., 0] * a[..., 0]
+    d += v[..., 1] * a[..., 1]
+    d += v[..., 2] * a[..., 2]
+    d += 0.0
+    return d
+
+
+def in_frame(v, axes):
+    """Directions v (..., 3) in the frame `axes` = (t, b, n) of frame_axes (broadcast):
+    (v.t, v.b, v.n) float64, stored component by component (each contiguous, which the
+    column-wise arithmetic of to_rusink and preweight reads fastest)."""
+    v = np.moveaxis(np.moveaxis(np.asarray(v), -1, 0).astype(np.float64, order="C"), 0, -1)
+    shape = np.broadcast_shapes(v.shape, *(np.shape(a) for a in axes))
+    out = np.empty((3,) + shape[:-1])
+    for i, a in enumerate(axes):
+        out[i] = _dot(v, a)
+    return np.moveaxis(out, 0, -1)
+
+
 def to_frame(v, normal, tangent):
     """Express world-frame directions v (..., 3) in the frame (t, b = n x t, n).
 
     normal and tangent broadcast against v; tangent is Gram-Schmidt orthogonalized to n.
     """
-    n = _normalize(np.asarray(normal, dtype=np.float64))
-    t = np.asarray(tangent, dtype=np.float64)
-    t = _normalize(t - np.sum(t * n, axis=-1, keepdims=True) * n)
-    b = np.cross(n, t)
-    return np.stack([np.sum(v * t, axis=-1), np.sum(v * b, axis=-1), np.sum(v * n, axis=-1)],
-                    axis=-1)
+    return np.ascontiguousarray(in_frame(v, frame_axes(normal, tangent)))

@@ -131,6 +131,7 @@ def test_a_tree3_from_a_cluster_is_the_same_tree(cluster, tmp_path):
     with threadpool_limits(limits=1):
         there = _tree(cap, tmp_path / "dask.ist", scheduler=cluster.scheduler.address, **kw)
         assert _tree(cap, tmp_path / "one_thread.ist", **kw) == there
+        assert _tree(cap, tmp_path / "pool.ist", scheduler="processes", workers=2, **kw) == there
     _tree(cap, tmp_path / "here.ist", **kw)
     _close(tmp_path / "here.ist", tmp_path / "dask.ist")
 
@@ -235,8 +236,20 @@ def _square(x, k):
     return x * x + k
 
 
-def test_the_multiprocessing_scheduler_maps_in_item_order_with_progress():
+def test_the_process_pool_maps_in_item_order_with_progress():
     done = []
     got = ProcessesRunner(2).map(_square, list(range(6)), 1, progress=lambda d, t: done.append((d, t)))
     assert got == [x * x + 1 for x in range(6)]
     assert done == [(d, 6) for d in range(1, 7)]
+
+
+def _die(x):
+    os._exit(3)
+
+
+def test_a_dead_pool_worker_is_one_clear_error():
+    """--scheduler processes has no retries: a worker that dies ends the run with one
+    message, not a BrokenProcessPool traceback."""
+    from ist_addon.errors import ISTError
+    with pytest.raises(ISTError, match="a worker process of --scheduler processes died"):
+        ProcessesRunner(2).map(_die, [1, 2])

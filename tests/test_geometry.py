@@ -7,7 +7,7 @@ import pytest
 
 from capture_fixtures import default_entries, write_capture, write_exr_raw, write_oiio
 from ist_addon.capture import load_capture, read_image
-from ist_addon.geometry import directions, observe, row_blocks, texel_positions
+from ist_addon.geometry import directions, observe, row_blocks, texel_positions, unit_normals
 from ist_addon.model import Emitter
 
 
@@ -163,6 +163,10 @@ def test_conf_zero_for_mask_saturation_and_horizon(tmp_path):
     assert obn.conf[5].tolist() == [1, 1, 1]
     assert obn.cos_o[6] < 0 and obn.conf[6].tolist() == [0, 0, 0]
     assert np.isfinite(obn.f_r).all()
+    # Normalized once (a stream of images over the same rows): the same bits.
+    obu = observe(cap, e, rgb, valid, normals=unit_normals(normals), unit=True)
+    for a in ("wi", "wo", "cos_i", "cos_o", "E", "f_r", "conf"):
+        assert np.array_equal(getattr(obu, a).view(np.uint32), getattr(obn, a).view(np.uint32))
 
 
 def test_theta_i_from_plus_z(tmp_path):

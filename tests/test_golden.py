@@ -26,7 +26,9 @@ Re-recorded for issue 16 (normals only): the Ward fit's frame transform is a bat
 by at most 0.045 degrees (median 3e-5; their error against the truth is unchanged, 4.483
 degrees mean); the tree factored in those frames then has a 1% different frame error
 (0.7737 against 0.7652), so the one refinement iteration this case asks for is kept
-where it was rejected before."""
+where it was rejected before (00bcc251...). Then the in-process Ward fit runs its blocks
+with one BLAS thread (the threads of alternate.texel_frames; Dask and pool workers do too),
+which moves the fixture's Ward normals by rounding only (73a940ba...)."""
 
 import subprocess
 import sys
@@ -43,7 +45,7 @@ CASES = {
     "plain": ([], ["--terms", "3"],
               "40c932d23b547e6ae154fb2a7794007a03e0979493eddde9de6acfd05bb15288"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "00bcc251a588ac622b3bba15895e04218865287b52eb0aac2acb3505937f6257"),
+                "73a940ba158caae2d7f9e1e4f29a9d86ed7def57bf710530ae87b6acced0e41a"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "292fe0fa9468e40d3d23d687dd1be156ea5dcf05df350c66009788bc893b9eaf"),
 }

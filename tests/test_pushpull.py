@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from ist_addon.grid import AnisoGrid, IsoGrid
-from ist_addon.pushpull import (centre_preweight, preweight, push_pull, resample, splat,
-                               splat_into)
+from ist_addon.pushpull import (KeptTaps, centre_preweight, preweight, push_pull, resample, splat,
+                               splat_into, tap_offsets)
 from ist_addon.synth import brdf
 from ist_addon.synth.plan import hemisphere_plan
 
@@ -172,6 +172,75 @@ def test_streaming_splat_into_chosen_cells_is_the_order_0_splat():
     np.testing.assert_allclose(WV2, WVs, rtol=1e-6)
     with pytest.raises(ValueError, match="C-contiguous"):
         splat_into(Ws[:, ::2], WVs[:, ::2], x, f, c, shape, periodic, lut, tex)
+
+
+def _splat_into_every_tap(W, WV, x, f, c, shape, periodic, lut, rows, pre, sigma=0.5):
+    """The reference for splat_into: every tap of every sample, tap by tap (the loop before
+    the kept-cell lookup), np.add.at in sample order within a tap."""
+    strides = np.array([int(np.prod(shape[a + 1:])) for a in range(len(shape))])
+    base = np.rint(x).astype(np.int64)
+    for off in tap_offsets(len(shape), 1):
+        k = base + off
+        inside = np.ones(len(k), bool)
+        for a in range(len(shape)):
+            if periodic[a]:
+                k[:, a] %= shape[a]
+            else:
+                inside &= (k[:, a] >= 0) & (k[:, a] < shape[a])
+        idx = np.nonzero(inside)[0]
+        col = lut[k[idx] @ strides]
+        hit = idx[col >= 0]
+        g = np.exp(-np.sum((k[hit] - x[hit]) ** 2, axis=1) / (2 * sigma * sigma))
+        tgt = rows[hit] * W.shape[1] + col[col >= 0]
+        w = (g[:, None] * c[hit]).astype(np.float32)
+        np.add.at(W.reshape(-1, 3), tgt, w)
+        np.add.at(WV.reshape(-1, 3), tgt, w * f[hit] * pre[hit, None])
+
+
+@pytest.mark.parametrize("shape,periodic", [((10, 7, 6), (False, False, True)),
+                                            ((6, 5, 4, 6), (False, False, False, True))])
+def test_splat_into_visits_only_kept_taps_bit_for_bit(shape, periodic):
+    """splat_into looks up the taps on kept cells (KeptTaps) instead of trying every tap
+    of every sample: the same float32 sums in the same order, bit for bit, with samples
+    past the grid edges, on ties (half cells), across the periodic seam, kept cells on the
+    edges and the seam, and non-finite coordinates (a NaN on the periodic axis alone goes
+    through the tap-by-tap path); one KeptTaps serves a stream of calls."""
+    rng = np.random.default_rng(11)
+    n, T = 3000, 4
+    x = rng.uniform(-2.6, np.array(shape) + 1.6, (n, len(shape)))
+    x[::7] = np.round(x[::7] * 2) / 2
+    x[5, -1], x[6, 0], x[7], x[8, -1] = np.nan, np.inf, np.nan, 1e300
+    f = rng.uniform(0.1, 1.0, (n, 3)).astype(np.float32)
+    c = (rng.uniform(0, 1, (n, 3)) * (rng.uniform(size=(n, 1)) < 0.9)).astype(np.float32)
+    pre = rng.uniform(0.5, 1.0, n).astype(np.float32)
+    rows = rng.integers(0, T, n)
+    edge = np.zeros(len(shape), int)
+    edge[-1] = shape[-1] - 1                               # on the seam, at the lower edges
+    with np.errstate(invalid="ignore"):                    # where a NaN's periodic tap lands
+        nan_cell = np.array([2] * (len(shape) - 1)
+                            + [int(np.array([np.nan]).astype(np.int64)[0] % shape[-1])])
+    x[9, :-1], x[9, -1] = nan_cell[:-1], np.nan
+    cells = np.concatenate([rng.choice(int(np.prod(shape)), 6, replace=False),
+                            [np.ravel_multi_index(edge, shape), int(np.prod(shape)) - 1,
+                             np.ravel_multi_index(nan_cell, shape)]])
+    lut = -np.ones(int(np.prod(shape)), np.int64)
+    lut[np.unique(cells)] = rng.permutation(len(np.unique(cells)))
+    m = int(lut.max()) + 1
+    Wr, WVr = np.zeros((T, m, 3), np.float32), np.zeros((T, m, 3), np.float32)
+    Ws, WVs = np.zeros_like(Wr), np.zeros_like(WVr)
+    taps = KeptTaps(lut, shape, periodic)
+    for part in (slice(0, 1000), slice(1000, n)):
+        with np.errstate(invalid="ignore"):
+            _splat_into_every_tap(Wr, WVr, x[part], f[part], c[part], shape, periodic, lut,
+                                  rows[part], pre[part])
+            splat_into(Ws, WVs, x[part], f[part], c[part], shape, periodic, lut, rows[part],
+                       pre=pre[part], taps=taps)
+    assert np.isnan(Wr).any() and np.count_nonzero(Wr > 0) > 20    # both paths taken
+    assert np.array_equal(Ws.view(np.uint32), Wr.view(np.uint32))
+    assert np.array_equal(WVs.view(np.uint32), WVr.view(np.uint32))
+    with pytest.raises(ValueError, match="another grid"):
+        splat_into(Ws, WVs, x, f, c, shape[:-1] + (shape[-1] + 1,), periodic, lut, rows,
+                   taps=taps)
 
 
 def test_periodic_phi_d_wraps():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from ist_addon.grid import AnisoGrid, IsoGrid, make_grid
-from ist_addon.rusink import (fold_phi_d, from_rusink, to_frame, to_rusink, unwarp_theta_h,
-                              warp_theta_h)
+from ist_addon.rusink import (fold_phi_d, frame_axes, from_rusink, in_frame, to_frame, to_rusink,
+                              unwarp_theta_h, warp_theta_h)
 from ist_addon.errors import ISTError
 
 
@@ -79,6 +79,34 @@ def test_to_frame_identity_and_rotation():
     # tangent along +y: x-component becomes the old y
     out = to_frame(v, [0, 0, 1], [0, 1, 0])
     assert np.allclose(out[0], [0.4, -0.3, v[0, 2]])
+
+
+def test_frames_and_angles_are_the_plain_formulas_bit_for_bit():
+    """in_frame / to_frame (three dot products on frames made once, matrix.py's grid pass)
+    and to_rusink (column-wise) give the bits of the plain numpy formulas: np.sum dot
+    products (signed zeros included), np.linalg.norm, the rotations of the docstring."""
+    rng = np.random.default_rng(4)
+    v = rng.normal(size=(3000, 3)).astype(np.float32)
+    n, t = rng.normal(size=(3000, 3)), rng.normal(size=(3000, 3))
+    v[:5], n[:5], t[:5] = -0.0, [0, 0, 1], [1, 0, 0]
+    nn = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    tt = t - np.sum(t * nn, axis=-1, keepdims=True) * nn
+    tt /= np.linalg.norm(tt, axis=-1, keepdims=True)
+    ref = np.stack([np.sum(v * a, axis=-1) for a in (tt, np.cross(nn, tt), nn)], axis=-1)
+    assert np.array_equal(to_frame(v, n, t).view(np.int64), ref.view(np.int64))
+    assert np.array_equal(in_frame(v, frame_axes(n, t)).view(np.int64), ref.view(np.int64))
+    wi, wo = _hemi(3000, rng), _hemi(3000, rng)
+    wo[:3], wo[3:6] = -wi[:3], wi[3:6]                      # no half vector; backscatter
+    s = np.linalg.norm(wi + wo, axis=-1, keepdims=True)
+    h = np.where(s < 1e-12, [0.0, 0.0, 1.0], (wi + wo) / np.where(s > 0, s, 1))
+    th, ph = np.arccos(np.clip(h[:, 2], -1, 1)), np.arctan2(h[:, 1], h[:, 0])
+    x1 = np.cos(ph) * wi[:, 0] + np.sin(ph) * wi[:, 1]
+    y1 = -np.sin(ph) * wi[:, 0] + np.cos(ph) * wi[:, 1]
+    dx = np.cos(th) * x1 - np.sin(th) * wi[:, 2]
+    dz = np.sin(th) * x1 + np.cos(th) * wi[:, 2]
+    ref = (th, ph, np.arccos(np.clip(dz, -1, 1)), np.arctan2(y1, dx))
+    for a, b in zip(to_rusink(wi, wo), ref):
+        assert np.array_equal(a.view(np.int64), b.view(np.int64))
 
 
 def test_iso_grid_shape_centres_horizon():
