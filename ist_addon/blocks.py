@@ -249,7 +249,10 @@ _POOL: dict = {}
 
 
 def _pool_start(fn: Callable, shared: tuple) -> None:
-    """A pool worker's initializer: its fn and shared arguments, one BLAS thread."""
+    """A pool worker's initializer: its fn and shared arguments, one BLAS thread, and
+    Ctrl-C left to the main process (its cancel stops the pool between blocks)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _POOL["fn"], _POOL["shared"] = fn, shared
     try:
         from threadpoolctl import threadpool_limits
