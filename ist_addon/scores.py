@@ -8,6 +8,7 @@ level_errors       the paper's cosine-weighted RMS (Section 7) of each level on 
                    rows' observations; grid_level_errors when only grid cells are kept
 """
 
+from functools import partial
 from typing import Any, Callable, Optional
 
 import numpy as np
@@ -30,13 +31,20 @@ TERMS_FLOOR = 0.1       # K is sufficient once its held-out RMS is within 10% of
 # ---------------------------------------------------------------- the number of terms
 
 def filled_matrix(V: np.ndarray, C: np.ndarray, rank: int, min_seen: float = 0.5,
-                  n_iter: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    """(V, seen) over the columns observed (C > 0) in at least `min_seen` of the rows, each
+                  n_iter: int = 3, min_cols: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
+    """(V, seen) over the columns observed (C > 0) in at least `min_seen` of the rows (or,
+    when fewer than min_cols, default 2 (rank + 1), are, that many of the most observed), each
     missing entry (0 in V, which would add rank) filled by its column's mean and then
     `n_iter` times by the rank-`rank` truncated SVD of the filled matrix (EM imputation).
     Flat captures (C > 0 everywhere) keep V as it is."""
     seen = C > 0
-    cols = seen.mean(axis=0) >= min_seen
+    frac = seen.mean(axis=0)
+    cols = frac >= min_seen
+    few = 2 * (rank + 1) if min_cols is None else min_cols   # bi-CV: columns on both sides
+    if cols.sum() < few:            # e.g. grid mode on a small capture with normals
+        cols = np.zeros(len(frac), bool)
+        cols[np.argsort(-frac, kind="stable")[:few]] = True
+        cols &= frac > 0
     V, seen = np.asarray(V, dtype=np.float64)[:, cols], seen[:, cols]
     if seen.all():
         return V, seen
@@ -90,7 +98,7 @@ def choose_terms(V: np.ndarray, C: np.ndarray, opts: DecomposeOptions,
                  progress: Callable[..., None]) -> tuple[int, dict[int, float]]:
     """terms='auto': the held-out RMS of rank K = 1..max_terms by bi-cross-validation
     (bcv_rms) on the observed entries of up to TERMS_ROWS rows (seeded; missing ones
-    filled by filled_matrix), and the smallest K at the noise floor (smallest_at_floor).
+    filled by filled_matrix at rank K for the score of K), and the smallest K at the noise floor (smallest_at_floor).
     The number of linearly independent
     basis BRDFs that the data show above their noise is the K of Tree 1 (Section 3).
     Returns (K, {K: held-out RMS})."""
@@ -100,9 +108,15 @@ def choose_terms(V: np.ndarray, C: np.ndarray, opts: DecomposeOptions,
         V, C = V[rows], C[rows]
     progress("terms", 0.0, f"K=1..{opts.max_terms}: bi-cross-validation")
     k_max = opts.max_terms
-    F, seen = filled_matrix(V, C, k_max)
-    rms = bcv_rms(F, k_max, seed=int(rng.integers(2 ** 31)), seen=seen)
-    scores = {k: float(rms[k]) for k in range(1, k_max + 1)}
+    seed = int(rng.integers(2 ** 31))
+    fill = partial(filled_matrix, V, C, min_cols=2 * (k_max + 1))
+    F, seen = fill(k_max)
+    if seen.all():
+        rms = bcv_rms(F, k_max, seed=seed, seen=seen)
+        scores = {k: float(rms[k]) for k in range(1, k_max + 1)}
+    else:       # each K scored on data filled at rank K: a fill of higher rank adds its rank
+        scores = {k: float(bcv_rms(fill(k)[0], k, seed=seed, seen=seen)[k])
+                  for k in range(1, k_max + 1)}
     K = smallest_at_floor(scores)
     progress("terms", 1.0, f"K={K}: held-out RMS {scores[K]:.4g}")
     return K, scores

@@ -66,3 +66,17 @@ def test_missing_entries_are_filled_not_read_as_zeros():
     assert K == 2
     zeros = bcv_rms(V, 5, seed=1)                            # the zeros read as data
     assert smallest_at_floor({k: zeros[k] for k in range(1, 6)}) != 2
+
+
+def test_sparse_columns_still_give_a_rank():
+    """Grid mode on a small capture with per-texel normals: no column is observed in half
+    of the rows. The held-out RMS was then computed on no column at all (0 for every K),
+    and K=1 was chosen; now the most observed columns are kept and the rank is found."""
+    rng = np.random.default_rng(5)
+    n, m, k = 200, 50, 3
+    V = rng.random((n, k)) @ rng.random((k, m)) + 0.003 * rng.standard_normal((n, m))
+    C = (rng.random((n, m)) < 0.4).astype(np.float32)       # each column seen by ~40%
+    F, seen = filled_matrix(V, C, 5)
+    assert F.shape[1] >= 12 and seen.any(axis=0).all()
+    K, scores = choose_terms(V, C, DecomposeOptions(max_terms=5), lambda *a: None)
+    assert min(scores.values()) > 0 and K == k
