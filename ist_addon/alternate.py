@@ -85,7 +85,7 @@ def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray
                        max_angle=MAX_ANGLE)
         del Y, w
     fit = fit_ward(full, tangent_axis=how.tangent_axis, lambert=(n_l, rho_l), max_angle=MAX_ANGLE,
-                   workers=1,                    # the blocks run in parallel instead
+                   workers=1,             # parallel blocks come from pool or Dask workers
                    iterations=SUBSET_ITERATIONS if image is not None else 100, subset=image,
                    polish_iterations=POLISH_ITERATIONS)
     if image is None:

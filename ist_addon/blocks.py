@@ -197,9 +197,9 @@ class ProcessesRunner:
     Dask needed): the way to use every CPU of one machine (4 Ward-fit blocks of the
     paper-size capture: 25.5 s on 2 processes, 48.9 s in process; 34.5 s on 2 threads,
     which are not safe here besides: imageio silences fd 2 around each read; Dask's
-    multiprocessing scheduler ran them one at a time, 50.2 s).  Each map starts its own pool, whose
-    workers receive fn and the shared arguments once (the initializer) and run one BLAS
-    thread; a killed worker fails the run (no retry: that is the Dask runners' job)."""
+    multiprocessing scheduler ran them one at a time, 50.2 s).  Each map starts its own
+    pool, whose workers receive fn and the shared arguments once (the initializer) and
+    run one BLAS thread; a killed worker fails the run (no retry: the Dask runners')."""
 
     name = "processes"
 
