@@ -115,7 +115,7 @@ def choose_terms(V: np.ndarray, C: np.ndarray, opts: DecomposeOptions,
         rms = bcv_rms(F, k_max, seed=seed, seen=seen)
         scores = {k: float(rms[k]) for k in range(1, k_max + 1)}
     else:       # each K scored on data filled at rank K: a fill of higher rank adds its rank
-        scores = {k: float(bcv_rms(fill(k)[0], k, seed=seed, seen=seen)[k])
+        scores = {k: float(bcv_rms(F if k == k_max else fill(k)[0], k, seed=seed, seen=seen)[k])
                   for k in range(1, k_max + 1)}
     K = smallest_at_floor(scores)
     progress("terms", 1.0, f"K={K}: held-out RMS {scores[K]:.4g}")
