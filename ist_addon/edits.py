@@ -13,7 +13,7 @@ for bit. numpy only.
 
 import numpy as np
 
-from .evaluate import eval_basis, half_diff_coords
+from .evaluate import centre_coords, eval_basis
 
 __all__ = ["retabulate"]
 
@@ -22,8 +22,7 @@ def retabulate(before, after, bases):
     """Update after.bases[t].tabular in place for each t in `bases` (edited bases)."""
     from .pbr.fit import tree_grid
     grid = tree_grid(before)
-    wi, wo = grid.centre_dirs()
-    coords = half_diff_coords(wi, wo)
+    coords = centre_coords(grid)
     ok = grid.horizon_ok().reshape(grid.shape)[..., None]
     for t in bases:
         tab = after.bases[t].tabular

@@ -5,6 +5,9 @@ with VECTOR handles), held at the end values, periodic on phi axes. HSV leaves a
 converted to RGB after interpolation, as Combine Color (HSV) does in the node tree.
 """
 
+from functools import lru_cache
+from types import MappingProxyType
+
 import numpy as np
 
 from .rusink import fold_phi_d, to_frame, to_rusink
@@ -98,6 +101,16 @@ def half_diff_coords(wi, wo):
     denom = 1.0 + np.maximum(h[..., 2], 0.0)
     return {"theta_h": theta_h, "phi_h": phi_h, "theta_d": theta_d,
             "phi_d": fold_phi_d(phi_d), "para_u": h[..., 0] / denom, "para_v": h[..., 1] / denom}
+
+
+@lru_cache(maxsize=4)
+def centre_coords(grid):
+    """half_diff_coords at a grid's cell centres (grid.centre_dirs), computed once per grid
+    and read-only: energy and retabulation ask for them per basis."""
+    coords = half_diff_coords(*grid.centre_dirs())
+    for a in coords.values():
+        a.flags.writeable = False
+    return MappingProxyType(coords)
 
 
 def eval_basis(basis, coords, use_tabular=False):

@@ -114,12 +114,18 @@ class IsoGrid(_DiffAxes):
         return TH.ravel(), TD.ravel(), PD.ravel()
 
     def centre_dirs(self):
-        """(wi, wo), each (n_cells, 3): the cell centre directions with phi_h = 0."""
+        """(wi, wo), each (n_cells, 3) read-only: the cell centre directions, phi_h = 0."""
+        return _cached_dirs(self)
+
+    def _centre_dirs(self):
         th, td, pd = self.centres()
         return from_rusink(th, np.zeros_like(th), td, pd)
 
     def horizon_ok(self):
-        """(n_cells,) bool: both centre directions strictly above the horizon."""
+        """(n_cells,) bool, read-only: both centre directions strictly above the horizon."""
+        return _cached_horizon(self)
+
+    def _horizon_ok(self):
         wi, wo = self.centre_dirs()
         return (wi[:, 2] > 0) & (wo[:, 2] > 0)
 
@@ -198,13 +204,19 @@ class AnisoGrid(_DiffAxes):
         return PX.ravel(), PY.ravel(), TD.ravel(), PD.ravel()
 
     def centre_dirs(self):
-        """(wi, wo) at the cell centres; centres outside the unit disk get h = +z."""
+        """(wi, wo) at the cell centres, read-only; centres outside the unit disk get h = +z."""
+        return _cached_dirs(self)
+
+    def _centre_dirs(self):
         px, py, td, pd = self.centres()
         theta_h, phi_h, inside = _parabolic_to_angles(px, py)
-        wi, wo = from_rusink(theta_h, phi_h, td, pd)
-        return wi, wo
+        return from_rusink(theta_h, phi_h, td, pd)
 
     def horizon_ok(self):
+        """(n_cells,) bool, read-only: inside the disk, both directions above the horizon."""
+        return _cached_horizon(self)
+
+    def _horizon_ok(self):
         px, py, _, _ = self.centres()
         inside = px * px + py * py < 1
         wi, wo = self.centre_dirs()
@@ -217,6 +229,23 @@ class AnisoGrid(_DiffAxes):
 
     def dw(self, sub=2):
         return _aniso_dw(self.n_p, self.n_theta_d, self.n_phi_d, sub).copy()
+
+
+# A decompose asks for the centres many times (energy, errors, levels, the fit): 1.8M cells
+# on the anisotropic grid, 0.5 s each time. Computed once per grid, returned read-only.
+@lru_cache(maxsize=4)
+def _cached_dirs(grid):
+    out = grid._centre_dirs()
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=4)
+def _cached_horizon(grid):
+    ok = grid._horizon_ok()
+    ok.flags.writeable = False
+    return ok
 
 
 def _parabolic_to_angles(px, py):

@@ -159,24 +159,32 @@ def aniso_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, n_iter: int = 60)
     """
     n_u, n_v, n_d, n_p = grid.shape
     (pu, pv, td, pd), _ = grid_axes(grid)
-    R = rho.reshape(n_u * n_v, -1)
     C2 = ((np.maximum(conf, 0.0) * radiance_weight(grid)[:, None]).reshape(n_u * n_v, -1)) ** 2
-    f = np.where(C2.sum(1) > 0, 1.0, 0.0) * np.linspace(1.0, 0.0, n_u * n_v)   # any start
+    # Rows (w_h cells) and columns (w_d cells, channels) without weight take no part: their
+    # f and g are 0. The weighted sums below are matrix-vector products on the rest.
+    rows, cols = np.flatnonzero(C2.sum(1) > 0), np.flatnonzero(C2.sum(0) > 0)
+    C2 = C2[np.ix_(rows, cols)]
+    R = rho.reshape(n_u * n_v, -1)[np.ix_(rows, cols)]
+    C2R = C2 * R
+    s0, b0 = C2.sum(0), C2R.sum(0)
+    f = np.linspace(1.0, 0.0, n_u * n_v)[rows]          # any start
     prev = np.inf
     for _ in range(n_iter):
         # g step: per column, 2 unknowns (g_0, g_1) with design [1, f].
-        G = np.stack([np.stack([C2.sum(0), C2.T @ f], -1),
-                      np.stack([C2.T @ f, C2.T @ (f * f)], -1)], -2)
-        B = np.stack([(C2 * R).sum(0), (C2 * R).T @ f], -1)
-        g, _, _ = nnqp(G + 1e-12 * np.eye(2), B)
+        cf, cff = f @ C2, (f * f) @ C2
+        G = np.stack([np.stack([s0, cf], -1), np.stack([cf, cff], -1)], -2)
+        g, _, _ = nnqp(G + 1e-12 * np.eye(2), np.stack([b0, f @ C2R], -1))
         # f step: per row, one unknown.
-        num = ((C2 * (R - g[:, 0][None, :])) * g[:, 1][None, :]).sum(1)
-        den = (C2 * g[:, 1][None, :] ** 2).sum(1)
+        num = C2R @ g[:, 1] - C2 @ (g[:, 0] * g[:, 1])
+        den = C2 @ (g[:, 1] ** 2)
         f = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
-        obj = float((C2 * (R - g[:, 0][None, :] - f[:, None] * g[:, 1][None, :]) ** 2).sum())
+        obj = float(np.sum(C2 * (R - g[:, 0][None, :] - f[:, None] * g[:, 1][None, :]) ** 2))
         if prev - obj <= 1e-7 * max(obj, 1e-300):
             break
         prev = obj
+    f_all, g_all = np.zeros(n_u * n_v), np.zeros((n_d * n_p * 3, 2))
+    f_all[rows], g_all[cols] = f, g
+    f, g = f_all, g_all
     top = f.max()
     if top > 0:
         f, g[:, 1] = f / top, g[:, 1] * top

@@ -14,7 +14,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .blocks import InProcess
-from .evaluate import eval_basis, eval_svbrdf, half_diff_coords
+from .evaluate import centre_coords, eval_basis, eval_svbrdf
 from .hints import Grid
 from .hints import Progress as Counter
 from .matrix import ReflectanceMatrix, centre_dirs
@@ -126,8 +126,7 @@ def choose_terms(V: np.ndarray, C: np.ndarray, opts: DecomposeOptions,
 
 def basis_energy(basis: Basis, grid: Grid, use_tabular: bool = False) -> np.ndarray:
     """(3,) sum_c rho_c dw_c per channel at the grid's cell centres (Section 4.3.1)."""
-    wi, wo = grid.centre_dirs()
-    rho = eval_basis(basis, half_diff_coords(wi, wo), use_tabular=use_tabular)
+    rho = eval_basis(basis, centre_coords(grid), use_tabular=use_tabular)
     w = grid.dw() * grid.horizon_ok()
     return np.einsum("c,cl->l", w, np.broadcast_to(rho, (len(w), 3)))
 

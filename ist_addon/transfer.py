@@ -20,13 +20,12 @@ The caller re-runs the Principled fit (pbr/) if the tree had one (transfer_cmd.p
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
 from . import merl
 from .errors import ISTError
-from .evaluate import eval_basis, half_diff_coords
+from .evaluate import centre_coords, eval_basis
 from .levels import gray_leaves, brdf_terms, tabular_leaves
 from .options import DecomposeOptions
 from .purity import term_gains
@@ -98,8 +97,7 @@ def tree_source(other: ShadeTree, J: int, grid, where: str) -> Source:
     if b.tabular is not None:
         rho = np.asarray(b.tabular.values, np.float64).reshape(grid.n_cells, -1)
     else:
-        wi, wo = grid.centre_dirs()
-        rho = eval_basis(b, half_diff_coords(wi, wo)).reshape(grid.n_cells, -1)
+        rho = eval_basis(b, centre_coords(grid)).reshape(grid.n_cells, -1)
     gain = term_gains(other.weights, other.mask)[J]          # (C,)
     rho = np.broadcast_to(rho, (grid.n_cells, 3)) * np.broadcast_to(gain, 3)
     conf = np.broadcast_to(grid.horizon_ok()[:, None].astype(np.float64), rho.shape)
