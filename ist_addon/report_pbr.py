@@ -18,6 +18,11 @@ from .tree import Basis, Term
 SPHERE = 128                # pixels a side
 
 # parameter -> what the table calls it (Blender's socket names)
+# how params.json's texel_method made the maps, as the report says it
+METHODS = {"lattice": "one Principled BSDF fitted to the mix of the bases' fits by the texel's "
+                      "weights (on a lattice of weights, interpolated)",
+           "blend": "a blend of the bases' parameters by the weights"}
+
 LABELS = {"base_color": "Base Color", "metallic": "Metallic", "roughness": "Roughness",
           "specular_ior_level": "Specular IOR Level", "specular_tint": "Specular Tint",
           "anisotropic": "Anisotropic", "anisotropic_rotation": "Anisotropic Rotation",
@@ -133,8 +138,8 @@ def pbr_section(tree, folder):
                     for n, png in maps)
     note = ('<p class="note">What the PBR shading in Blender renders: Blender\'s Principled BSDF '
             f"({esc(s['distribution'])}) fitted to each tabular basis BRDF on the grid cells "
-            f"the capture measured (cells: {esc(s['source'])}), then per texel a "
-            f"{esc(s['method'])} of the bases' parameters by the weights "
+            f"the capture measured (cells: {esc(s['source'])}), then per texel "
+            + (METHODS.get(s["method"]) or f"the {esc(s['method'])} method") + " "
             "(<code>pbr/params.json</code>; docs/capture-format.md describes it). Both spheres: "
             "the same light from the upper left, seen from the front, the same tone map; "
             "the fit is shown as it was fitted, the mean of both orders of the light and "

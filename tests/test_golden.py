@@ -28,7 +28,13 @@ degrees mean); the tree factored in those frames then has a 1% different frame e
 (0.7737 against 0.7652), so the one refinement iteration this case asks for is kept
 where it was rejected before (00bcc251...). Then the in-process Ward fit runs its blocks
 with one BLAS thread (the threads of alternate.texel_frames; Dask and pool workers do too),
-which moves the fixture's Ward normals by rounding only (73a940ba...)."""
+which moves the fixture's Ward normals by rounding only (73a940ba...).
+
+Re-recorded for issue 12: the texel maps of pbr/ come from the lattice of the weight
+simplex (pbr/lattice.py) instead of the blend of the bases' parameters; pbr/params.json
+says so (texel_method "lattice", lattice_steps 3). Only pbr/ changed: the plain case's
+tree with the previous code differs in pbr/*.exr and those two keys of params.json alone.
+"""
 
 import subprocess
 import sys
@@ -43,11 +49,11 @@ from tree_hash import tree_hash  # noqa: E402
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "40c932d23b547e6ae154fb2a7794007a03e0979493eddde9de6acfd05bb15288"),
+              "26a3b5b79f0cd956407c022c5c4e6a49f800453b678653a8a18c08516181aa64"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "73a940ba158caae2d7f9e1e4f29a9d86ed7def57bf710530ae87b6acced0e41a"),
+                "6c1ff8b6b87badd3e0d2e764eb6941a907b6c5ef33f61f79fb311023d728213c"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
-               "292fe0fa9468e40d3d23d687dd1be156ea5dcf05df350c66009788bc893b9eaf"),
+               "5eb99fda3b54f25c85ed8e372c332c84628a8526e6417cb7a3d96b1dac7037ff"),
 }
 
 

@@ -55,7 +55,7 @@ def params_doc(result, tree, normal_map="normal_map.exr"):
         "texels": [int(H), int(W)], "n_terms": tree.n_terms, "grid": result.grid.to_dict(),
         "cells": {"source": result.cells_source, "conf_min": F.CONF_MIN,
                   "n_measured": int(np.count_nonzero(result.conf > F.CONF_MIN))},
-        "texel_method": result.method, "fixed": FIXED,
+        "texel_method": result.method, "lattice_steps": result.steps, "fixed": FIXED,
         "bases": [f.to_json() for f in result.bases],
         "maps": {n: f"{n}.exr" for n in result.names},
         "normal_map": normal_map if has_n else None,

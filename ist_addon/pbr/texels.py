@@ -14,9 +14,11 @@ material), s(x) = sum_t T_t(x) and a_t = T_t / s,
     coat_roughness   a cw-weighted mean; coat_weight sum_t a_t cw_t
     anisotropic   sum_t a_t an_t; rotation: the mean of the doubled angle (period 1/2)
 
-`blend_maps` is vectorised numpy (256x256 texels in well under a second). `refit_texel`
-fits one texel from its blend (scipy least_squares on the fit cells): the comparison of
-`compare_methods` measures what the blend loses, on held-out directions (`heldout`).
+`blend_maps` is vectorised numpy (256x256 texels in well under a second). It is the start
+of the maps fit_tree writes (lattice.py: one Principled per node of the weight simplex,
+fitted to the mix of the bases); `refit_texel` fits one texel (or node) from its blend
+(scipy least_squares), and `compare_methods` measures what the blend loses on held-out
+directions (`heldout`).
 """
 
 import numpy as np

@@ -1,9 +1,10 @@
-"""A whole tree's Principled fit: every basis (fit.py), then the texel maps (texels.py).
+"""A whole tree's Principled fit: every basis (fit.py), then the texel maps (lattice.py).
 
     result = fit_tree(tree)                    # cells from the tree's capture (cells.py)
     result = fit_tree(tree, conf=conf)         # decompose: its own cell confidence
 
-The per-basis fits do not depend on the texel count; the maps are one vectorised blend.
+Neither the per-basis fits nor the lattice nodes depend on the texel count; the maps are
+one vectorised interpolation.
 """
 
 from dataclasses import dataclass
@@ -14,7 +15,8 @@ from ..errors import ISTError
 from . import fit as F
 from ..purity import term_gains
 from .cells import tree_cell_confidence
-from .texels import blend_maps, used_names
+from .lattice import STEPS, lattice_maps
+from .texels import used_names
 
 
 @dataclass
@@ -25,7 +27,8 @@ class TreeFit:
     grid: object
     conf: np.ndarray        # (n_cells,) the cells' confidence the fit used
     cells_source: str
-    method: str = "blend"
+    method: str = "lattice"
+    steps: int = STEPS
 
 
 def fit_tree(tree, conf=None, capture=None, coat="auto", progress=None):
@@ -60,7 +63,9 @@ def fit_tree(tree, conf=None, capture=None, coat="auto", progress=None):
         fits.append(F.fit_basis(cells, all_cells, k, anisotropic=aniso, coat=coat))
         fits[-1].gain = gains[k].tolist()
         if progress is not None:
-            progress(k + 1, tree.n_terms, f"basis {k}: relative error {fits[-1].rel_rms:.4f}")
+            progress(k + 1, 2 * tree.n_terms, f"basis {k}: relative error {fits[-1].rel_rms:.4f}")
     names = used_names(fits, aniso)
-    maps = blend_maps(tree.weights, fits, names)
+    node_progress = None if progress is None else (
+        lambda d, t, msg: progress(tree.n_terms * (1 + d / t), 2 * tree.n_terms, msg))
+    maps = lattice_maps(tree.weights, fits, names, grid, progress=node_progress)
     return TreeFit(fits, names, maps, grid, conf, source)
