@@ -47,7 +47,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .rusink import HALF_PI, fold_phi_d, from_rusink, to_rusink, warp_theta_h
+from .rusink import HALF_PI, fold_phi_d, from_rusink, from_rusink_cosines, to_rusink, warp_theta_h
 
 
 def _mids(n, span):
@@ -144,16 +144,14 @@ def _iso_dw(n_h, n_d, n_p, sub):
     du, dtd, dpd = 1.0 / n_h, HALF_PI / n_d, np.pi / n_p
     u = (np.arange(n_h * sub) + 0.5) / (n_h * sub)
     td, pd = _mids(n_d * sub, HALF_PI), _mids(n_p * sub, np.pi)
-    th = HALF_PI * u * u
-    U, TD, PD = np.meshgrid(u, td, pd, indexing="ij")
+    # the axes broadcast against each other (the same floats as their meshgrid)
+    U, TD, PD = u[:, None, None], td[None, :, None], pd[None, None, :]
     TH = HALF_PI * U * U
-    wi, wo = from_rusink(TH, 0.0, TD, PD)
-    ci, co = wi[..., 2], wo[..., 2]
+    ci, co = from_rusink_cosines(TH, TD, PD)
     above = (ci > 0) & (co > 0)
     jac = 4 * np.cos(TD) * np.sin(TD) * np.sin(TH) * (np.pi * U)
     f = np.where(above, jac * ci * co, 0.0)
     f = f.reshape(n_h, sub, n_d, sub, n_p, sub).sum(axis=(1, 3, 5))
-    del th
     vol = (du / sub) * (dtd / sub) * (dpd / sub)
     return (f * vol * (2 * np.pi) * 2.0 / np.pi).ravel()
 

@@ -95,6 +95,17 @@ def from_rusink(theta_h, phi_h, theta_d, phi_d):
     return wi, wo
 
 
+def from_rusink_cosines(theta_h, theta_d, phi_d):
+    """The z components (cos theta_i, cos theta_o) of from_rusink at phi_h = 0, the same
+    floats without the vectors (grid.py integrates them over millions of sub-cells)."""
+    sd = np.sin(theta_d)
+    dx, dz = sd * np.cos(phi_d), np.cos(theta_d)
+    ct, st = np.cos(theta_h), np.sin(theta_h)
+    x1 = ct * dx + st * dz
+    z1 = -st * dx + ct * dz
+    return z1, 2.0 * (x1 * st + z1 * ct) * ct - z1
+
+
 def fold_phi_d(phi_d):
     """Fold phi_d into [0, pi): phi_d and phi_d + pi are one cell by reciprocity."""
     return np.mod(phi_d, np.pi)

@@ -167,3 +167,17 @@ def test_make_grid_names():
     assert isinstance(make_grid("aniso"), AnisoGrid)
     with pytest.raises(ISTError):
         make_grid("spherical")
+
+
+def test_from_rusink_cosines_are_from_rusinks_z_components_bit_for_bit():
+    from ist_addon.rusink import from_rusink_cosines
+    rng = np.random.default_rng(11)
+    th, td, pd = rng.uniform(0, 1.6, 20000), rng.uniform(0, 1.6, 20000), rng.uniform(-3.2, 3.2, 20000)
+    wi, wo = from_rusink(th, 0.0, td, pd)
+    ci, co = from_rusink_cosines(th, td, pd)
+    assert np.array_equal(wi[:, 2], ci) and np.array_equal(wo[:, 2], co)
+    # broadcast axes give the floats of their meshgrid (grid._iso_dw relies on it)
+    TH, TD, PD = th[:40, None, None], td[None, :30, None], pd[None, None, :15]
+    c_b = from_rusink_cosines(TH, TD, PD)
+    c_m = from_rusink_cosines(*np.broadcast_arrays(TH, TD, PD))
+    assert all(np.array_equal(a, b) for a, b in zip(c_b, c_m))
