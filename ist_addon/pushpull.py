@@ -438,10 +438,10 @@ def push_pull(W, V, shape, w_full=1.0, w_own=None):
     shape = tuple(int(s) for s in shape)
     ndim = len(shape)
     w0 = np.asarray(W, dtype=np.float32).reshape((T,) + shape + (nch,)) / np.float32(w_full)
-    v0 = np.where(w0 > 0, np.asarray(V, dtype=np.float32).reshape(w0.shape), 0).astype(np.float32)
-    conf = np.minimum(w0, 1.0).astype(np.float32)
+    v0 = np.where(w0 > 0, np.asarray(V, dtype=np.float32).reshape(w0.shape), 0).astype(np.float32, copy=False)
+    conf = np.minimum(w0, 1.0).astype(np.float32, copy=False)
     if w_own is not None and w_own != w_full:
-        w_fine = np.minimum(w0 * np.float32(w_full / w_own), 1.0).astype(np.float32)
+        w_fine = np.minimum(w0 * np.float32(w_full / w_own), 1.0).astype(np.float32, copy=False)
     else:
         w_fine = conf.copy()
     levels = [(w_fine, v0)]
@@ -454,8 +454,8 @@ def push_pull(W, V, shape, w_full=1.0, w_own=None):
         for a in range(1, ndim + 1):
             sw = _sum_pairs(sw, a)
             swv = _sum_pairs(swv, a)
-        vc = np.where(sw > 0, swv / np.where(sw > 0, sw, 1), 0).astype(np.float32)
-        levels.append((np.minimum(sw, 1.0).astype(np.float32), vc))
+        vc = np.where(sw > 0, swv / np.where(sw > 0, sw, 1), 0).astype(np.float32, copy=False)
+        levels.append((np.minimum(sw, 1.0).astype(np.float32, copy=False), vc))
         del wc, v
     v_up = levels[-1][1]
     for r in range(len(levels) - 2, -1, -1):
@@ -463,7 +463,7 @@ def push_pull(W, V, shape, w_full=1.0, w_own=None):
         up = v_up
         for a in range(1, ndim + 1):
             up = _upsample(up, a, wc.shape[a])
-        v_up = (wc * v + (1 - wc) * up).astype(np.float32)
+        v_up = (wc * v + (1 - wc) * up).astype(np.float32, copy=False)
         levels[r] = None
     return v_up.reshape(T, n_cells, nch), conf.reshape(T, n_cells, nch)
 
