@@ -88,3 +88,16 @@ def test_pure_texels_keep_their_basis_and_mixed_ones_beat_the_blend():
         assert err["lattice"][0] < err["blend"][0] and err["lattice"][1] < 0.1
     for e in errs[:2]:                    # the two-lobe texels: the blend is far off
         assert e["lattice"][0] < 0.5 * e["blend"][0] and e["lattice"][1] < 0.5 * e["blend"][1]
+
+
+def test_empty_texels_take_the_defaults_like_the_blend():
+    """Texels without weight (outside the sample), alone or beside pure ones: the blend's
+    defaults; a pure texel: its basis. No node fit is needed for either."""
+    grid, fits = IsoGrid(), _fits()
+    for lit in (False, True):
+        w = np.zeros((2, 2, 3, 1))
+        if lit:
+            w[1, 0, 2] = 0.7
+        lat, blend = lattice_maps(w, fits, NAMES, grid), blend_maps(w, fits, NAMES)
+        for k in NAMES:
+            assert np.array_equal(lat[k], blend[k]), (lit, k)

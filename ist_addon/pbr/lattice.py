@@ -181,13 +181,16 @@ def lattice_maps(weights, fits, names, grid, n=STEPS, progress=None):
     wl = Wc.mean(-1).reshape(K, H * W)
     s = wl.sum(0)
     live = np.flatnonzero(s > 0)
+    if live.size == 0:                                      # no material anywhere
+        return blend_maps(weights, fits, names)
     a = (wl[:, live] / s[live]).T
     nodes, lam = kuhn(a, n)
     keys = node_keys(nodes, n)
     used = lam > 1e-9
     uk, first = np.unique(keys[used], return_index=True)
     phi = fit_nodes(nodes[used][first], n, fits, names, grid, progress)
-    at = np.searchsorted(uk, keys)
+    # vertices of zero weight need no fit: any node stands in for them
+    at = np.minimum(np.searchsorted(uk, keys), max(uk.size - 1, 0))
     lam = np.where(used, lam, 0.0)
 
     def mix(v, by=None):
