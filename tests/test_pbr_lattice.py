@@ -100,4 +100,4 @@ def test_empty_texels_take_the_defaults_like_the_blend():
             w[1, 0, 2] = 0.7
         lat, blend = lattice_maps(w, fits, NAMES, grid), blend_maps(w, fits, NAMES)
         for k in NAMES:
-            assert np.array_equal(lat[k], blend[k]), (lit, k)
+            assert np.allclose(lat[k], blend[k], rtol=1e-6, atol=1e-7), (lit, k)

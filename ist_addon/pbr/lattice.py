@@ -216,6 +216,8 @@ def lattice_maps(weights, fits, names, grid, n=STEPS, progress=None):
         full[live] = val
         out[k] = full
     out["base_color"] = np.clip(out["base_color"] * sc, 0, 1)
-    if "specular_ior_level" in out:
-        out["specular_ior_level"] = np.clip(out["specular_ior_level"] * np.where(s > 0, s, 1), 0, 1)
+    if "specular_ior_level" in out:            # a metal has no dielectric layer to scale
+        lev = out["specular_ior_level"]
+        metal = out["metallic"] >= 1.0 - 1e-6
+        out["specular_ior_level"] = np.clip(np.where(metal, lev, lev * np.where(s > 0, s, 1)), 0, 1)
     return {k: v.reshape((H, W) + v.shape[1:]).astype(np.float32) for k, v in out.items()}
