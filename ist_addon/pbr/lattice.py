@@ -27,8 +27,10 @@ At a node, phi(a) is fitted to the Mix Shader of the basis fits, sum_t a_t P_t:
 Why not blend the parameters: a Principled BSDF with blended roughness and metallic is
 not the mix of two Principled BSDFs. On the virtual gantry's sample (tools/roundtrip_pbr.py,
 32x32, 757 of 1024 texels mixed), the *true* parameters blended by the *true* masks render
-the sky + two point lights + cube scene at relative RMS 0.109 against the original; refit
-on the cells alone 0.131 (the blue channel 10% low under the sky); refit and albedo 0.057.
+the sky + two point lights + cube scene at relative RMS 0.109 against the original; a
+per-texel refit on hemisphere cells alone 0.131 (the blue channel 10% low under the sky);
+this lattice, on the same true parameters and masks, 0.059. With the tree's own fitted
+bases (make bench-pbr): blend 0.081, lattice 0.077.
 """
 
 import numpy as np
@@ -142,7 +144,6 @@ def match_albedo(params, target, wi, wos, iterations=3):
 def fit_nodes(nodes, n, fits, names, grid, progress=None):
     """phi at the nodes (M, K) counts: {name: (M,) or (M, 3)}. Nodes of one basis take its
     fit; the others are fitted (module docstring)."""
-    K = len(fits)
     frac = nodes / n
     gains = fit_gains(fits)
     start = blend_maps((frac.T[:, :, None, None] * gains[:, None, None, :]), fits, names)
