@@ -72,6 +72,14 @@ class _DiffAxes:
         """The theta_d and phi_d cell centres."""
         return _mids(self.n_theta_d, HALF_PI), _mids(self.n_phi_d, np.pi)
 
+    def centre_dirs(self):
+        """(wi, wo), each (n_cells, 3) read-only: the cell centre directions (_centre_dirs)."""
+        return _cached_dirs(self)
+
+    def horizon_ok(self):
+        """(n_cells,) bool, read-only: the cells whose centre is measurable (_horizon_ok)."""
+        return _cached_horizon(self)
+
 
 @dataclass(frozen=True)
 class IsoGrid(_DiffAxes):
@@ -113,19 +121,13 @@ class IsoGrid(_DiffAxes):
         TH, TD, PD = np.meshgrid(th, td, pd, indexing="ij")
         return TH.ravel(), TD.ravel(), PD.ravel()
 
-    def centre_dirs(self):
-        """(wi, wo), each (n_cells, 3) read-only: the cell centre directions, phi_h = 0."""
-        return _cached_dirs(self)
-
     def _centre_dirs(self):
+        """The cell centre directions with phi_h = 0."""
         th, td, pd = self.centres()
         return from_rusink(th, np.zeros_like(th), td, pd)
 
-    def horizon_ok(self):
-        """(n_cells,) bool, read-only: both centre directions strictly above the horizon."""
-        return _cached_horizon(self)
-
     def _horizon_ok(self):
+        """Both centre directions strictly above the horizon."""
         wi, wo = self.centre_dirs()
         return (wi[:, 2] > 0) & (wo[:, 2] > 0)
 
@@ -201,20 +203,14 @@ class AnisoGrid(_DiffAxes):
         PX, PY, TD, PD = np.meshgrid(p, p, td, pd, indexing="ij")
         return PX.ravel(), PY.ravel(), TD.ravel(), PD.ravel()
 
-    def centre_dirs(self):
-        """(wi, wo) at the cell centres, read-only; centres outside the unit disk get h = +z."""
-        return _cached_dirs(self)
-
     def _centre_dirs(self):
+        """The cell centre directions; centres outside the unit disk get h = +z."""
         px, py, td, pd = self.centres()
         theta_h, phi_h, inside = _parabolic_to_angles(px, py)
         return from_rusink(theta_h, phi_h, td, pd)
 
-    def horizon_ok(self):
-        """(n_cells,) bool, read-only: inside the disk, both directions above the horizon."""
-        return _cached_horizon(self)
-
     def _horizon_ok(self):
+        """Inside the disk, both centre directions strictly above the horizon."""
         px, py, _, _ = self.centres()
         inside = px * px + py * py < 1
         wi, wo = self.centre_dirs()

@@ -17,12 +17,12 @@ from .tree import Basis, Term
 
 SPHERE = 128                # pixels a side
 
-# parameter -> what the table calls it (Blender's socket names)
 # how params.json's texel_method made the maps, as the report says it
 METHODS = {"lattice": "one Principled BSDF fitted to the mix of the bases' fits by the texel's "
                       "weights (on a lattice of weights, interpolated)",
            "blend": "a blend of the bases' parameters by the weights"}
 
+# parameter -> what the table calls it (Blender's socket names)
 LABELS = {"base_color": "Base Color", "metallic": "Metallic", "roughness": "Roughness",
           "specular_ior_level": "Specular IOR Level", "specular_tint": "Specular Tint",
           "anisotropic": "Anisotropic", "anisotropic_rotation": "Anisotropic Rotation",

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..threads import single_thread
 from . import fit as F
-from .texels import blend_maps, fit_gains, refit_texel
+from .texels import blend_maps, fit_gains, refit_texel, weight_shares
 
 STEPS = 3                   # lattice nodes at multiples of 1/STEPS of each weight
 CANDIDATES = 40000          # hemisphere cells the node fits choose from
@@ -95,12 +95,8 @@ def hemisphere_cells(grid, fits, seed=0):
         idx, w = idx[pick], w[pick] * (idx.size / CANDIDATES)
     wi_all, wo_all = grid.centre_dirs()
     wi, wo = wi_all[idx], wo_all[idx]
-    rho = np.stack([F.cell_model(_arrays(f.params), wi, wo, 0) for f in fits])
+    rho = np.stack([F.cell_model(f.params, wi, wo, 0) for f in fits])
     return F.fit_cells(F.Cells(wi, wo, w, rho, idx), seed=seed)
-
-
-def _arrays(params):
-    return {k: np.asarray(v, float) for k, v in params.items()}
 
 
 def _albedo_rays():
@@ -153,7 +149,7 @@ def fit_nodes(nodes, n, fits, names, grid, progress=None):
         cells = hemisphere_cells(grid, fits)
         target = np.einsum("mk,kcl->mcl", frac[mixed], cells.rho)
         wi, wos = _albedo_rays()
-        basis_alb = np.stack([directional_albedo(_arrays(f.params), wi, wos) for f in fits])
+        basis_alb = np.stack([directional_albedo(f.params, wi, wos) for f in fits])
         alb = np.einsum("mk,kvl->mvl", frac[mixed], basis_alb)
         for j, m in enumerate(mixed):
             p = refit_texel(cells, target[j], {k: v[m] for k, v in out.items()}, names)
@@ -174,17 +170,14 @@ def fit_nodes(nodes, n, fits, names, grid, progress=None):
 def lattice_maps(weights, fits, names, grid, n=STEPS, progress=None):
     """weights (K, H, W, C) -> {name: (H, W) or (H, W, 3)} float32, like blend_maps but
     phi fitted on the lattice and interpolated (module docstring)."""
-    Wc = np.asarray(weights, np.float64)
+    Wc, s, a = weight_shares(weights, fits)
     K, H, W = Wc.shape[:3]
-    Wc = np.broadcast_to(Wc, Wc.shape[:3] + (3,)) if Wc.shape[-1] == 1 else Wc
-    Wc = Wc / fit_gains(fits)[:, None, None, :]
     sc = Wc.sum(0).reshape(H * W, 3)                       # per-channel scale
-    wl = Wc.mean(-1).reshape(K, H * W)
-    s = wl.sum(0)
+    s = s.ravel()
     live = np.flatnonzero(s > 0)
     if live.size == 0:                                      # no material anywhere
         return blend_maps(weights, fits, names)
-    a = (wl[:, live] / s[live]).T
+    a = a.reshape(K, H * W)[:, live].T
     nodes, lam = kuhn(a, n)
     keys = node_keys(nodes, n)
     used = lam > 1e-9

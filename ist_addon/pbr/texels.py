@@ -61,16 +61,23 @@ def fit_gains(fits):
     return np.array(out)
 
 
-def blend_maps(weights, fits, names):
-    """weights (K, H, W, C), C 1 or 3 -> {name: (H, W) or (H, W, 3)} float32. A basis
-    fitted at scale g_t (fit_gains) enters with weight T_t / g_t."""
-    P = _basis_arrays(fits, names)
+def weight_shares(weights, fits):
+    """weights (K, H, W, C), C 1 or 3 -> (Wc (K, H, W, 3) the weights over the scale g_t each
+    basis was fitted at (fit_gains), s (H, W) their channel-mean sum, a (K, H, W) = Wc / s
+    channel-mean: the shares of the bases, 0 where s is)."""
     Wc = np.asarray(weights, np.float64)
     Wc = np.broadcast_to(Wc, Wc.shape[:3] + (3,)) if Wc.shape[-1] == 1 else Wc
     Wc = Wc / fit_gains(fits)[:, None, None, :]
     wl = Wc.mean(-1)                                    # (K, H, W)
     s = wl.sum(0)
-    a = wl / np.where(s > 0, s, 1.0)
+    return Wc, s, wl / np.where(s > 0, s, 1.0)
+
+
+def blend_maps(weights, fits, names):
+    """weights (K, H, W, C), C 1 or 3 -> {name: (H, W) or (H, W, 3)} float32. A basis
+    fitted at scale g_t (fit_gains) enters with weight T_t / g_t."""
+    P = _basis_arrays(fits, names)
+    Wc, s, a = weight_shares(weights, fits)
     m = P["metallic"][:, 0]
     d = 1.0 - m
     ad = np.tensordot(d, a, 1)                          # dielectric share (H, W)
