@@ -5,12 +5,15 @@ tabular   rho_t on the grid from the full rows, W fixed: one energy-constrained
 2d        rho_t ~ f_0 g_0(theta_d, phi_d) + f_1(theta_h) g_1(theta_d, phi_d), f_0 = 1
           (value constraint, diffuse) and f_1 monotone (specular) (Section 4.3.2);
           anisotropic grid: f_1 a 64x64 parabolic map of w_h        brdf_terms, aniso_terms
-1d        g_l ~ s_l(theta_d, lambda) r_l(phi_d), a rank-1 split     rank1
+1d        g_l ~ s_l0(theta_d, lambda) + s_l1(theta_d, lambda) r_l(phi_d): two
+          terms per g_l, s_l0 and s_l1 free or tied to one curve by the
+          phi_d fade at theta_d = 0, chosen by cross-validation  curves_d
 """
 
 from typing import Any, Callable, Optional
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from .evaluate import rgb_to_hsv
 from .factor import acls, factor_brdf, nnqp
@@ -141,10 +144,12 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
         gc = np.sqrt(np.einsum("h,hdpc->dpc", f2, C4 ** 2) / max(f2.sum(), 1e-300))
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
         terms2.append(Term(half + [Leaf(("theta_d", "phi_d"), (td, pd), g, role="g_d")], kind))
-        s, r = rank1(g, gc, opts.seed)
+        s0, s, r = curves_d(g, gc, td, opts.seed)
         space = "linear"
         if opts.curves == "hsv":
-            s, space = rgb_to_hsv(s), "hsv"
+            s0, s, space = rgb_to_hsv(s0), rgb_to_hsv(s), "hsv"
+        terms1.append(Term(half + [Leaf(("theta_d",), (td,), s0, space=space, role="s_theta_d")],
+                           kind))
         terms1.append(Term(half + [Leaf(("theta_d",), (td,), s, space=space, role="s_theta_d"),
                                    Leaf(("phi_d",), (pd,), r[:, None], role="r_phi_d")], kind))
     return terms2, terms1, bf
@@ -209,6 +214,98 @@ def rank1(g: np.ndarray, gc: np.ndarray, seed: Seed) -> tuple[np.ndarray, np.nda
     if top <= 0:
         return np.zeros((n_d, 3)), np.ones(n_p)
     return s * top, r / top
+
+
+def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100) -> tuple:
+    """g(theta_d, phi_d, lambda) ~ s_0(theta_d, lambda) + s_1(theta_d, lambda) r(phi_d), all
+    >= 0, r scaled to max 1 (1D level); gc: the confidence of each g cell.
+
+    At theta_d = 0 every phi_d is the same direction pair, so g cannot depend on phi_d
+    there; a product s(theta_d) r(phi_d) alone forces the phi_d variation of grazing
+    angles onto small ones. The phi_d-free part s_0 takes what does not vary. Alternating
+    exact non-negative least squares from the rank-1 fit (s_0 = 0), so the weighted error
+    is never above rank-1's."""
+    n_d, n_p, _ = g.shape
+    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    C2 = (gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)) ** 2
+    s1, r = rank1(g, gc, seed)
+    if not np.any(r > 0):
+        return np.zeros((n_d, 3)), s1, r
+    S = np.stack([np.zeros(n_d * 3), s1.ravel()], -1)       # (rows, 2): s_0, s_1
+    # rank1's s is (n_d, 3) in (theta_d, channel) order, the rows here are too
+    prev = float(np.sum(C2 * (M - S[:, :1] - S[:, 1:] * r[None]) ** 2))
+    for _ in range(n_iter):
+        cr, crr = C2 @ r, C2 @ (r * r)
+        G = np.stack([np.stack([C2.sum(1), cr], -1), np.stack([cr, crr], -1)], -2)
+        S, _, _ = nnqp(G + 1e-12 * np.eye(2), np.stack([(C2 * M).sum(1), (C2 * M) @ r], -1))
+        num = ((C2 * (M - S[:, :1])) * S[:, 1:]).sum(0)
+        den = (C2 * S[:, 1:] ** 2).sum(0)
+        r = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), r)
+        obj = float(np.sum(C2 * (M - S[:, :1] - S[:, 1:] * r[None]) ** 2))
+        if prev - obj <= 1e-9 * max(obj, 1e-300):
+            break
+        prev = obj
+    top = r.max()
+    if top <= 0:
+        return S[:, 0].reshape(n_d, 3), np.zeros((n_d, 3)), np.ones(n_p)
+    return S[:, 0].reshape(n_d, 3), S[:, 1].reshape(n_d, 3) * top, r / top
+
+
+def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
+    """g(theta_d, phi_d, lambda) ~ s(theta_d, lambda) [cos^2 theta_d + sin^2 theta_d r(phi_d)],
+    returned as split_d's (s_0, s_1, r): s_0 = s cos^2, s_1 = s sin^2 max(r), r scaled to max 1.
+
+    Near the pole theta_d = 0 a smooth function of the direction pair varies with phi_d as
+    sin theta_d cos(phi_d - a) to first order; reciprocity (phi_d ~ phi_d + pi) removes that
+    term, so what is left fades as sin^2 theta_d. One curve s and one curve r, as many
+    unknowns as the product s r, which cannot fade. Variable projection from the rank-1
+    fit: for a given r >= 0 each s(theta_d, lambda) is a one-unknown non-negative least
+    squares, so the bounded solver (scipy's trust-region reflective) works on r alone;
+    alternating the two converges far more slowly."""
+    n_d, n_p, _ = g.shape
+    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    Cw = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    C2 = Cw ** 2
+    cos2, sin2 = np.repeat(np.cos(td) ** 2, 3)[:, None], np.repeat(np.sin(td) ** 2, 3)[:, None]
+
+    def s_of(r):
+        X = cos2 + sin2 * r
+        num, den = (C2 * M * X).sum(1), (C2 * X * X).sum(1)
+        return np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0), X
+
+    def residual(r):
+        s, X = s_of(r)
+        return (Cw * (M - s[:, None] * X)).ravel()
+
+    r = least_squares(residual, rank1(g, gc, seed)[1], bounds=(0.0, np.inf), method="trf").x
+    s = s_of(r)[0][:, None]
+    top = r.max()
+    if top <= 0:
+        return (s * cos2).reshape(n_d, 3), np.zeros((n_d, 3)), np.ones(n_p)
+    return (s * cos2).reshape(n_d, 3), (s * sin2 * top).reshape(n_d, 3), r / top
+
+
+CURVE_FOLDS = 5   # cross-validation folds of the choice between fade_d and split_d
+
+
+def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
+    """The 1D curves of one g_d map, s_0(theta_d) + s_1(theta_d) r(phi_d): split_d's free
+    s_0 and s_1, or fade_d's, tied to one s, whichever predicts g better on the
+    (theta_d, phi_d) cells it was not fitted to (CURVE_FOLDS-fold cross-validation, seeded,
+    weighted by gc^2 as both fits are). The free split follows g closely where many cells
+    determine each theta_d, and overfits where few do; the fade cannot overfit that way."""
+    n_d, n_p, _ = g.shape
+    live = np.flatnonzero((gc > 0).any(-1).ravel())
+    fold = np.full(n_d * n_p, -1)
+    fold[live] = np.random.default_rng(seed).permutation(len(live)) % CURVE_FOLDS
+    fits = (lambda c: fade_d(g, c, td, seed), lambda c: split_d(g, c, seed))
+    err = np.zeros(len(fits))
+    for k in range(CURVE_FOLDS):
+        test = (fold == k).reshape(n_d, n_p, 1)
+        for m, fit in enumerate(fits):
+            s0, s1, r = fit(np.where(test, 0.0, gc))
+            err[m] += np.sum(np.where(test, gc, 0.0) ** 2 * (s0[:, None] + s1[:, None] * r[None, :, None] - g) ** 2)
+    return fits[int(np.argmin(err))](gc)
 
 
 def gray_leaves(terms):

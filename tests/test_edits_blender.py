@@ -2,10 +2,10 @@
 
 A tiny synthetic capture is decomposed and fitted (pbr/) by the CLI, imported with
 import_scene.ist (PBR); then, as a user would: weight map K is painted to 1 (the others to
-0) in a square (Image.pixels.foreach_set), the diffuse curve s(theta_d) of basis J is bent
-(its points scaled by BEND), and ist.update_pbr runs (synchronously, as in background
-mode). Checked: (a) the tree it read back equals the original exactly except where
-edited; (b) the PBR render in the square moved to basis K's Principled fit, and basis J's
+0) in a square (Image.pixels.foreach_set), the diffuse curves s(theta_d) of basis J (s_0
+and s_1, levels.split_d) are bent (their points scaled by BEND), and ist.update_pbr runs
+(synchronously, as in background mode). Checked: (a) the tree it read back equals the
+original exactly except where edited; (b) the PBR render in the square moved to basis K's Principled fit, and basis J's
 fitted base colour rose with the bend. Renders as tests/test_pbr_blender.py.
 """
 
@@ -70,7 +70,7 @@ def test_read_back_tree_equals_original_except_edits(edited):
     for t, (ba, bb) in enumerate(zip(a.bases, b.bases)):
         for l, (ta, tb) in enumerate(zip(ba.terms, bb.terms)):
             for i, (la, lb) in enumerate(zip(ta.leaves, tb.leaves)):
-                if (t, l, la.role) == (J, 0, "s_theta_d"):
+                if t == J and ba.terms[l].kind == "diffuse" and la.role == "s_theta_d":
                     err = np.max(np.abs(lb.values - BEND * la.values)) / np.max(np.abs(la.values))
                     print(f"bent curve basis {J} {la.role}: |read back - {BEND} x original| "
                           f"max {err:.2e} of its largest value")
@@ -168,11 +168,13 @@ def _scenario(work):
         px[SQ[0], SQ[1], :3] = 1.0 if t == K else 0.0
         img.pixels.foreach_set(np.ascontiguousarray(px[::-1]).ravel())
     group = nt.nodes[f"IST Basis {J}"].node_tree   # bend: basis J's diffuse s(theta_d)
-    node = next(n for n in group.nodes if n.name.endswith(" L0.0 s_theta_d"))
-    for ch in range(3):
-        for p in node.mapping.curves[ch].points:
-            p.location = (p.location[0], p.location[1] * BEND)
-    node.mapping.update()
+    diffuse = [l for l, term in enumerate(tree.bases[J].terms) if term.kind == "diffuse"]
+    for l in diffuse:                               # its curves: s_0 and s_1 (levels.split_d)
+        node = next(n for n in group.nodes if n.name.endswith(f" L{l}.0 s_theta_d"))
+        for ch in range(3):
+            for p in node.mapping.curves[ch].points:
+                p.location = (p.location[0], p.location[1] * BEND)
+        node.mapping.update()
     assert bpy.ops.ist.update_pbr() == {"FINISHED"}
     res["edited"] = mat["ist_edited_tree"]
     res["reloaded"] = sorted(n.name[len("IST PBR "):] for n in nt.nodes

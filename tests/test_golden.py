@@ -33,7 +33,12 @@ which moves the fixture's Ward normals by rounding only (73a940ba...).
 Re-recorded for issue 12: the texel maps of pbr/ come from the lattice of the weight
 simplex (pbr/lattice.py) instead of the blend of the bases' parameters; pbr/params.json
 says so (texel_method "lattice", lattice_steps 3). Only pbr/ changed: the plain case's
-tree with the previous code differs in pbr/*.exr and those two keys of params.json alone.
+tree with the previous code differs in pbr/*.exr and those two keys of params.json alone
+(plain 26a3b5b7..., normals 6c1ff8b6..., auto2d 5eb99fda...).
+
+Re-recorded for issue 15 (plain and normals, the 1D trees): the 1D level splits each g_d
+into s_0(theta_d) + s_1(theta_d) r(phi_d), free or faded (levels.curves_d), so those trees
+hold one more term per kind (and tree.json other 1D errors). auto2d, a 2D tree, is unchanged.
 """
 
 import subprocess
@@ -49,9 +54,9 @@ from tree_hash import tree_hash  # noqa: E402
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "26a3b5b79f0cd956407c022c5c4e6a49f800453b678653a8a18c08516181aa64"),
+              "0c57eda5aed2aa65700137a15ded29c9127d21d75193e6974ca658b8c7d2b10c"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "6c1ff8b6b87badd3e0d2e764eb6941a907b6c5ef33f61f79fb311023d728213c"),
+                "cbc6d21ef5cdf9ee0452b9b74c1e4d9c2d198f6c1988fd1d8aa0957e0e5b4ad8"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "5eb99fda3b54f25c85ed8e372c332c84628a8526e6417cb7a3d96b1dac7037ff"),
 }
@@ -71,4 +76,6 @@ def test_decompose_is_bit_identical_to_the_recorded_tree(tmp_path, name):
          "--out", str(cap), "--quiet")
     out = tmp_path / "t.ist"
     _run("decompose", str(cap), "-o", str(out), "--progress", "none", *flags)
-    assert tree_hash(out) == expected
+    got = tree_hash(out)
+    print(f"\n[golden] {name}: {got}")
+    assert got == expected

@@ -1,0 +1,97 @@
+"""The 1D level's split of g(theta_d, phi_d) (levels.split_d, Section 4.3.2's 1D curves):
+s_0(theta_d) + s_1(theta_d) r(phi_d), which reproduces a g whose phi_d dependence fades
+at small theta_d (where every phi_d is the same direction pair), and is never further
+from g than the plain product s(theta_d) r(phi_d)."""
+
+import numpy as np
+
+from ist_addon.levels import curves_d, fade_d, rank1, split_d
+
+
+def _g():
+    td = (np.arange(30) + 0.5) / 30 * np.pi / 2
+    pd = (np.arange(15) + 0.5) / 15 * np.pi
+    s0 = np.stack([0.3 + 0.1 * np.cos(td), 0.2 + 0.0 * td, 0.1 + 0.05 * td], -1)   # (30, 3)
+    s1 = np.sin(td)[:, None] ** 2 * np.array([0.5, 0.4, 0.3])
+    r = 0.2 + 0.8 * np.cos(pd / 2) ** 2
+    return s0[:, None, :] + s1[:, None, :] * r[None, :, None], s0, s1, r
+
+
+def _err(g, gc, approx):
+    return float(np.sqrt(np.sum(gc ** 2 * (approx - g) ** 2) / np.sum(gc ** 2 * g ** 2)))
+
+
+def test_split_recovers_a_phi_d_free_part_and_beats_the_product():
+    g, s0, s1, r = _g()
+    gc = np.ones_like(g)
+    a0, a1, ar = split_d(g, gc, seed=0)
+    assert ar.max() == 1.0 and (a0 >= 0).all() and (a1 >= 0).all() and (ar >= 0).all()
+    split = a0[:, None, :] + a1[:, None, :] * ar[None, :, None]
+    s, rr = rank1(g, gc, 0)
+    prod = s[:, None, :] * rr[None, :, None]
+    e_split, e_prod = _err(g, gc, split), _err(g, gc, prod)
+    print(f"\n[split_d] relative weighted error: split {e_split:.2e}, product {e_prod:.2e}")
+    assert e_split < 1e-3 < e_prod
+    # at theta_d -> 0 the split varies little with phi_d, as g does; the product cannot
+    assert np.ptp(split[0], axis=0).max() < 0.1 * np.ptp(prod[0], axis=0).max()
+
+
+def test_split_is_never_worse_than_the_product_under_partial_confidence():
+    rng = np.random.default_rng(3)
+    g = _g()[0] * (1 + 0.05 * rng.standard_normal((30, 15, 3)))
+    gc = np.where(rng.random(g.shape) < 0.4, rng.random(g.shape), 0.0)
+    a0, a1, ar = split_d(g, gc, seed=0)
+    s, rr = rank1(g, gc, 0)
+    e_split = _err(g, gc, a0[:, None, :] + a1[:, None, :] * ar[None, :, None])
+    assert e_split <= _err(g, gc, s[:, None, :] * rr[None, :, None]) + 1e-12
+
+
+def _fade_g():
+    td = (np.arange(30) + 0.5) / 30 * np.pi / 2
+    pd = (np.arange(15) + 0.5) / 15 * np.pi
+    s = np.stack([0.4 + 0.2 * np.cos(td), 0.3 + 0.1 * td, 0.2 + 0.0 * td], -1)
+    r = 0.3 + 1.4 * np.cos(pd / 2) ** 2
+    x = np.cos(td)[:, None] ** 2 + np.sin(td)[:, None] ** 2 * r[None]
+    return s[:, None, :] * x[..., None], td
+
+
+def _model(s0, s1, r):
+    return s0[:, None, :] + s1[:, None, :] * r[None, :, None]
+
+
+def test_fade_recovers_a_fading_g_and_its_start_is_never_better():
+    g, td = _fade_g()
+    a0, a1, ar = fade_d(g, np.ones_like(g), td, seed=0)
+    assert ar.max() == 1.0 and (a0 >= 0).all() and (a1 >= 0).all()
+    e = _err(g, np.ones_like(g), _model(a0, a1, ar))
+    print(f"\n[fade_d] exact fade recovered to {e:.2e}")
+    assert e < 1e-4
+    # tied curves: s_0 / cos^2 = s_1 / (sin^2 max r), one s
+    ratio = a1 / (a0 * np.tan(td)[:, None] ** 2)       # max r, the same at every theta_d
+    np.testing.assert_allclose(ratio, ratio[0, 0], rtol=1e-9)
+    rng = np.random.default_rng(5)
+    gn = g * (1 + 0.05 * rng.standard_normal(g.shape))
+    gc = np.where(rng.random(g.shape) < 0.4, rng.random(g.shape), 0.0)
+    s, r = rank1(gn, gc, 0)
+    start = s[:, None, :] * (np.cos(td)[:, None, None] ** 2 + np.sin(td)[:, None, None] ** 2 * r[None, :, None])
+    assert _err(gn, gc, _model(*fade_d(gn, gc, td, seed=0))) <= _err(gn, gc, start) + 1e-12
+
+
+def test_curves_choose_the_free_split_on_dense_data_and_the_fade_on_sparse_noisy_data():
+    g, s0, s1, r = _g()                       # a free split, no fade: dense, exact data
+    td = (np.arange(30) + 0.5) / 30 * np.pi / 2
+    got = _model(*curves_d(g, np.ones_like(g), td, seed=0))
+    assert _err(g, np.ones_like(g), got) < 1e-3
+    # a fading g seen through few, noisy cells: the free split's two curves per theta_d
+    # follow the noise; the cross-validated choice keeps the fade, closer to the truth
+    g, td = _fade_g()
+    rng = np.random.default_rng(7)
+    gn = g * (1 + 0.1 * rng.standard_normal(g.shape))
+    gc = np.where(rng.random(g.shape[:2])[..., None] < 0.3, 1.0, 0.0) * np.ones_like(g)
+    ones = np.ones_like(g)
+    chosen = _err(g, ones, _model(*curves_d(gn, gc, td, seed=0)))
+    free = _err(g, ones, _model(*split_d(gn, gc, seed=0)))
+    fade = _err(g, ones, _model(*fade_d(gn, gc, td, seed=0)))
+    print(f"\n[curves_d] sparse noisy fade: against the truth, chosen {chosen:.3f}, "
+          f"free split {free:.3f}, fade {fade:.3f}")
+    assert chosen == fade < 0.7 * free
