@@ -64,7 +64,7 @@ COST = {               # fixed,  texel-image, texel,  full row
     "weights":         (0.1,    0.0,         1e-5,   0.0),
     "basis":           (0.0,    0.0,         0.0,    0.012),
     "basis_obs":       (0.0,    0.0,         0.0,    0.035),   # observation rows: push-pull first
-    "brdf":            (1.5,    0.0,         0.0,    0.0),
+    "brdf":            (2.7,    0.0,         0.0,    0.0),     # 2D fit 1.3 s, 1D curves 1.4 s
     "score":           (0.15,   2e-7,        0.0,    0.0),
     "errors":          (0.05,   0.0,         0.0,    0.005),
     "errors_obs":      (0.02,   0.0,         0.0,    0.001),
@@ -94,6 +94,8 @@ def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) 
         cost[name] = COST[name][0] + (cost[name] - COST[name][0]) * seen
     if opts.levels == "tabular":
         cost["brdf"] = 0.0
+    elif opts.levels == "2d" and opts.grid == "isotropic":
+        cost["brdf"] *= 0.5                                   # no 1D curves
     if not opts.pbr:
         cost["pbr"] = 0.0
     if use_frames or not (capture.all_distant and capture.planar):      # grid mode

@@ -123,9 +123,12 @@ def radiance_weight(grid: Grid) -> np.ndarray:
     return np.where(grid.horizon_ok(), np.clip(wi[:, 2], 0.0, None) ** 1.5, 0.0)
 
 
-def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOptions) -> tuple:
+def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOptions,
+               step: Optional[Callable[[float, str], None]] = None) -> tuple:
     """One basis: (2D terms, 1D terms, the BRDF factorization) from its table (Section 4.3.2).
-    The anisotropic grid stops at the 2D level: (2D terms, None, None)."""
+    The anisotropic grid stops at the 2D level: (2D terms, None, None).
+    step(fraction of this basis, message) after the 2D fit and after each term's curves."""
+    step = step or (lambda fraction, message: None)
     if grid.kind == "anisotropic":
         return aniso_terms(rho, conf, grid), None, None
     n_h, n_d, n_p = grid.shape
@@ -135,6 +138,7 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
     with single_thread():   # many small solves: BLAS threads only add overhead
         bf = factor_brdf(Rho, Cw, n_terms=2, constant_term=0, monotone_terms=(1,), seed=opts.seed,
                          **BRDF_FIT)
+    step(0.5, "2D terms fitted")
     terms2, terms1 = [], []
     C4 = Cw.reshape(n_h, n_d, n_p, 3)
     for l, kind in ((0, "diffuse"), (1, "specular")):
@@ -152,6 +156,7 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
                            kind))
         terms1.append(Term(half + [Leaf(("theta_d",), (td,), s, space=space, role="s_theta_d"),
                                    Leaf(("phi_d",), (pd,), r[:, None], role="r_phi_d")], kind))
+        step(0.75 + 0.25 * l, f"{kind} 1D curves fitted")
     return terms2, terms1, bf
 
 
@@ -216,19 +221,20 @@ def rank1(g: np.ndarray, gc: np.ndarray, seed: Seed) -> tuple[np.ndarray, np.nda
     return s * top, r / top
 
 
-def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100) -> tuple:
+def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100,
+            start: Optional[tuple] = None) -> tuple:
     """g(theta_d, phi_d, lambda) ~ s_0(theta_d, lambda) + s_1(theta_d, lambda) r(phi_d), all
     >= 0, r scaled to max 1 (1D level); gc: the confidence of each g cell.
 
     At theta_d = 0 every phi_d is the same direction pair, so g cannot depend on phi_d
     there; a product s(theta_d) r(phi_d) alone forces the phi_d variation of grazing
     angles onto small ones. The phi_d-free part s_0 takes what does not vary. Alternating
-    exact non-negative least squares from the rank-1 fit (s_0 = 0), so the weighted error
-    is never above rank-1's."""
+    exact non-negative least squares from the rank-1 fit (s_0 = 0; `start`: that fit's
+    (s, r), if known), so the weighted error is never above rank-1's."""
     n_d, n_p, _ = g.shape
     M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
     C2 = (gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)) ** 2
-    s1, r = rank1(g, gc, seed)
+    s1, r = start if start is not None else rank1(g, gc, seed)
     if not np.any(r > 0):
         return np.zeros((n_d, 3)), s1, r
     S = np.stack([np.zeros(n_d * 3), s1.ravel()], -1)       # (rows, 2): s_0, s_1
@@ -251,7 +257,8 @@ def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100) -> tup
     return S[:, 0].reshape(n_d, 3), S[:, 1].reshape(n_d, 3) * top, r / top
 
 
-def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
+def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed,
+           start: Optional[tuple] = None) -> tuple:
     """g(theta_d, phi_d, lambda) ~ s(theta_d, lambda) [cos^2 theta_d + sin^2 theta_d r(phi_d)],
     returned as split_d's (s_0, s_1, r): s_0 = s cos^2, s_1 = s sin^2 max(r), r scaled to max 1.
 
@@ -259,9 +266,9 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
     sin theta_d cos(phi_d - a) to first order; reciprocity (phi_d ~ phi_d + pi) removes that
     term, so what is left fades as sin^2 theta_d. One curve s and one curve r, as many
     unknowns as the product s r, which cannot fade. Variable projection from the rank-1
-    fit: for a given r >= 0 each s(theta_d, lambda) is a one-unknown non-negative least
-    squares, so the bounded solver (scipy's trust-region reflective) works on r alone;
-    alternating the two converges far more slowly."""
+    fit (`start`: its (s, r), if known): for a given r >= 0 each s(theta_d, lambda) is a one-unknown non-negative least
+    squares, so the bounded solver (scipy's trust-region reflective, the exact Jacobian
+    through s(r)) works on r alone; alternating the two converges far more slowly."""
     n_d, n_p, _ = g.shape
     M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
     Cw = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
@@ -277,7 +284,20 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
         s, X = s_of(r)
         return (Cw * (M - s[:, None] * X)).ravel()
 
-    r = least_squares(residual, rank1(g, gc, seed)[1], bounds=(0.0, np.inf), method="trf").x
+    def jacobian(r):             # d residual[i, q] / d r[p], through s_i(r) as well
+        s, X = s_of(r)
+        D = (C2 * X * X).sum(1)
+        live = (s > 0) & (D > 0)
+        ds = np.where(live[:, None], C2 * sin2 * (M - 2.0 * s[:, None] * X)
+                      / np.where(live, D, 1.0)[:, None], 0.0)          # (rows, p)
+        J = -Cw[:, :, None] * X[:, :, None] * ds[:, None, :]           # (rows, q, p)
+        q = np.arange(X.shape[1])
+        J[:, q, q] -= Cw * (s[:, None] * sin2)
+        return J.reshape(-1, X.shape[1])
+
+    r0 = (start if start is not None else rank1(g, gc, seed))[1]
+    r = least_squares(residual, r0, jac=jacobian, bounds=(0.0, np.inf),
+                      method="trf", ftol=1e-6, xtol=1e-6).x
     s = s_of(r)[0][:, None]
     top = r.max()
     if top <= 0:
@@ -298,7 +318,9 @@ def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple
     live = np.flatnonzero((gc > 0).any(-1).ravel())
     fold = np.full(n_d * n_p, -1)
     fold[live] = np.random.default_rng(seed).permutation(len(live)) % CURVE_FOLDS
-    fits = (lambda c: fade_d(g, c, td, seed), lambda c: split_d(g, c, seed))
+    start = rank1(g, gc, seed)      # one start for every fit (it saw all cells; only a start)
+    fits = (lambda c: fade_d(g, c, td, seed, start=start),
+            lambda c: split_d(g, c, seed, start=start))
     err = np.zeros(len(fits))
     for k in range(CURVE_FOLDS):
         test = (fold == k).reshape(n_d, n_p, 1)
@@ -327,7 +349,8 @@ def tree_levels(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOp
     levels["2d"], levels["1d"] = [], []
     for t in range(K):
         progress("brdf", t / K, f"factoring basis {t + 1}/{K}")
-        t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts)
+        t2, t1, _ = brdf_terms(rho[t], conf[t], grid, opts,
+                               lambda f, m: progress("brdf", (t + f) / K, f"basis {t + 1}/{K}: {m}"))
         if gray:
             gray_leaves(t2 + (t1 or []))
         levels["2d"].append(Basis(t2))

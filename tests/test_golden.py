@@ -54,9 +54,9 @@ from tree_hash import tree_hash  # noqa: E402
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "0c57eda5aed2aa65700137a15ded29c9127d21d75193e6974ca658b8c7d2b10c"),
+              "28869cdf2c6a3541f4d3a27ad65dc67d48df7960dd472153ab03845acb7ef153"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "cbc6d21ef5cdf9ee0452b9b74c1e4d9c2d198f6c1988fd1d8aa0957e0e5b4ad8"),
+                "44f8257a668bb3eae92ef812c0957993735f8f6ade9cdce8df078d2f2be07b92"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "5eb99fda3b54f25c85ed8e372c332c84628a8526e6417cb7a3d96b1dac7037ff"),
 }

@@ -73,7 +73,8 @@ def test_fade_recovers_a_fading_g_and_its_start_is_never_better():
     gn = g * (1 + 0.05 * rng.standard_normal(g.shape))
     gc = np.where(rng.random(g.shape) < 0.4, rng.random(g.shape), 0.0)
     s, r = rank1(gn, gc, 0)
-    start = s[:, None, :] * (np.cos(td)[:, None, None] ** 2 + np.sin(td)[:, None, None] ** 2 * r[None, :, None])
+    x = np.cos(td)[:, None] ** 2 + np.sin(td)[:, None] ** 2 * r[None, :]     # (theta_d, phi_d)
+    start = s[:, None, :] * x[..., None]
     assert _err(gn, gc, _model(*fade_d(gn, gc, td, seed=0))) <= _err(gn, gc, start) + 1e-12
 
 
