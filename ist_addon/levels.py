@@ -305,7 +305,7 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed,
     return (s * cos2).reshape(n_d, 3), (s * sin2 * top).reshape(n_d, 3), r / top
 
 
-CURVE_FOLDS = 5   # cross-validation folds of the choice between fade_d and split_d
+CURVE_FOLDS = 3   # cross-validation folds of the choice between fade_d and split_d
 
 
 def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:

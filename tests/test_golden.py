@@ -54,9 +54,9 @@ from tree_hash import tree_hash  # noqa: E402
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "28869cdf2c6a3541f4d3a27ad65dc67d48df7960dd472153ab03845acb7ef153"),
+              "c9547f67523118c39fcca6bfce253b3f28a4cfc8f2a754a28b383316f2adaabb"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "44f8257a668bb3eae92ef812c0957993735f8f6ade9cdce8df078d2f2be07b92"),
+                "9d6029ffcfb02a59252445669e912aa2ec7fcb0e72e110fdbc1c7038c6779ff2"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "5eb99fda3b54f25c85ed8e372c332c84628a8526e6417cb7a3d96b1dac7037ff"),
 }
