@@ -266,9 +266,10 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed,
     sin theta_d cos(phi_d - a) to first order; reciprocity (phi_d ~ phi_d + pi) removes that
     term, so what is left fades as sin^2 theta_d. One curve s and one curve r, as many
     unknowns as the product s r, which cannot fade. Variable projection from the rank-1
-    fit (`start`: its (s, r), if known): for a given r >= 0 each s(theta_d, lambda) is a one-unknown non-negative least
-    squares, so the bounded solver (scipy's trust-region reflective, the exact Jacobian
-    through s(r)) works on r alone; alternating the two converges far more slowly."""
+    fit (`start`: its (s, r), if known): for a given r >= 0 each s(theta_d, lambda) is a
+    one-unknown non-negative least squares, so the bounded solver (scipy's trust-region
+    reflective, the exact Jacobian through s(r)) works on r alone; alternating the two
+    converges far more slowly."""
     n_d, n_p, _ = g.shape
     M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
     Cw = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
@@ -326,7 +327,8 @@ def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple
         test = (fold == k).reshape(n_d, n_p, 1)
         for m, fit in enumerate(fits):
             s0, s1, r = fit(np.where(test, 0.0, gc))
-            err[m] += np.sum(np.where(test, gc, 0.0) ** 2 * (s0[:, None] + s1[:, None] * r[None, :, None] - g) ** 2)
+            pred = s0[:, None] + s1[:, None] * r[None, :, None]
+            err[m] += np.sum(np.where(test, gc, 0.0) ** 2 * (pred - g) ** 2)
     return fits[int(np.argmin(err))](gc)
 
 
