@@ -3,10 +3,10 @@
 A tiny synthetic capture is decomposed and fitted (pbr/) by the CLI, imported with
 import_scene.ist (PBR); then, as a user would: weight map K is painted to 1 (the others to
 0) in a square (Image.pixels.foreach_set), the diffuse curves s(theta_d) of basis J (s_0
-and s_1, levels.split_d) are bent (their points scaled by BEND), and ist.update_pbr runs
+and s_1, levels.curves_d) are bent (their points scaled by BEND), and ist.update_pbr runs
 (synchronously, as in background mode). Checked: (a) the tree it read back equals the
-original exactly except where edited; (b) the PBR render in the square moved to basis K's Principled fit, and basis J's
-fitted base colour rose with the bend. Renders as tests/test_pbr_blender.py.
+original exactly except where edited; (b) the PBR render in the square moved to basis K's
+Principled fit, and basis J's fitted base colour rose with the bend. Renders as tests/test_pbr_blender.py.
 """
 
 import json
@@ -169,7 +169,7 @@ def _scenario(work):
         img.pixels.foreach_set(np.ascontiguousarray(px[::-1]).ravel())
     group = nt.nodes[f"IST Basis {J}"].node_tree   # bend: basis J's diffuse s(theta_d)
     diffuse = [l for l, term in enumerate(tree.bases[J].terms) if term.kind == "diffuse"]
-    for l in diffuse:                               # its curves: s_0 and s_1 (levels.split_d)
+    for l in diffuse:                               # its curves: s_0 and s_1 (levels.curves_d)
         node = next(n for n in group.nodes if n.name.endswith(f" L{l}.0 s_theta_d"))
         for ch in range(3):
             for p in node.mapping.curves[ch].points:
