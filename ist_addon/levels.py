@@ -160,6 +160,17 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
     return terms2, terms1, bf
 
 
+def _nn_quotient(num, den, otherwise):
+    """max(num, 0) / den where den > 0, else `otherwise`: a one-unknown NNLS per entry."""
+    return np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), otherwise)
+
+
+def _rows(a: np.ndarray) -> np.ndarray:
+    """(n_d, n_p, 3) g-map array -> (n_d * 3, n_p): one row per (theta_d, channel)."""
+    n_d, n_p, _ = a.shape
+    return a.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+
+
 def aniso_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, n_iter: int = 60) -> list[Term]:
     """Anisotropic basis -> 2D terms (Section 4.3.2, stopping at the 2D maps):
     rho(w_h, w_d) ~ g_0(w_d) + f_1(w_h) g_1(w_d), f_1 a 64x64 parabolic map of w_h.
@@ -187,7 +198,7 @@ def aniso_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, n_iter: int = 60)
         # f step: per row, one unknown.
         num = C2R @ g[:, 1] - C2 @ (g[:, 0] * g[:, 1])
         den = C2 @ (g[:, 1] ** 2)
-        f = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0)
+        f = _nn_quotient(num, den, 0.0)
         obj = float(np.sum(C2 * (R - g[:, 0][None, :] - f[:, None] * g[:, 1][None, :]) ** 2))
         if prev - obj <= 1e-7 * max(obj, 1e-300):
             break
@@ -208,8 +219,7 @@ def rank1(g: np.ndarray, gc: np.ndarray, seed: Seed) -> tuple[np.ndarray, np.nda
     """g(theta_d, phi_d, lambda) ~ s(theta_d, lambda) r(phi_d), r scaled to max 1 (1D level);
     gc: the confidence of each g cell."""
     n_d, n_p, _ = g.shape
-    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
-    Cm = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    M, Cm = _rows(g), _rows(gc)
     if not np.any((M > 0) & (Cm > 0)):
         return np.zeros((n_d, 3)), np.ones(n_p)
     fit = acls(M, 1, C=Cm.astype(np.float32), seed=seed, n_restarts=1, tol=1e-8)
@@ -232,8 +242,7 @@ def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100,
     exact non-negative least squares from the rank-1 fit (s_0 = 0; `start`: that fit's
     (s, r), if known), so the weighted error is never above rank-1's."""
     n_d, n_p, _ = g.shape
-    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
-    C2 = (gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)) ** 2
+    M, C2 = _rows(g), _rows(gc) ** 2
     s1, r = start if start is not None else rank1(g, gc, seed)
     if not np.any(r > 0):
         return np.zeros((n_d, 3)), s1, r
@@ -246,7 +255,7 @@ def split_d(g: np.ndarray, gc: np.ndarray, seed: Seed, n_iter: int = 100,
         S, _, _ = nnqp(G + 1e-12 * np.eye(2), np.stack([(C2 * M).sum(1), (C2 * M) @ r], -1))
         num = ((C2 * (M - S[:, :1])) * S[:, 1:]).sum(0)
         den = (C2 * S[:, 1:] ** 2).sum(0)
-        r = np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), r)
+        r = _nn_quotient(num, den, r)
         obj = float(np.sum(C2 * (M - S[:, :1] - S[:, 1:] * r[None]) ** 2))
         if prev - obj <= 1e-9 * max(obj, 1e-300):
             break
@@ -271,23 +280,21 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed,
     reflective, the exact Jacobian through s(r)) works on r alone; alternating the two
     converges far more slowly."""
     n_d, n_p, _ = g.shape
-    M = g.transpose(0, 2, 1).reshape(n_d * 3, n_p)
-    Cw = gc.transpose(0, 2, 1).reshape(n_d * 3, n_p)
+    M, Cw = _rows(g), _rows(gc)
     C2 = Cw ** 2
     cos2, sin2 = np.repeat(np.cos(td) ** 2, 3)[:, None], np.repeat(np.sin(td) ** 2, 3)[:, None]
 
-    def s_of(r):
+    def s_of(r):                 # -> s (rows,), X (rows, p), the normal equation's D (rows,)
         X = cos2 + sin2 * r
-        num, den = (C2 * M * X).sum(1), (C2 * X * X).sum(1)
-        return np.where(den > 0, np.maximum(num, 0.0) / np.where(den > 0, den, 1.0), 0.0), X
+        D = (C2 * X * X).sum(1)
+        return _nn_quotient((C2 * M * X).sum(1), D, 0.0), X, D
 
     def residual(r):
-        s, X = s_of(r)
+        s, X, _ = s_of(r)
         return (Cw * (M - s[:, None] * X)).ravel()
 
     def jacobian(r):             # d residual[i, q] / d r[p], through s_i(r) as well
-        s, X = s_of(r)
-        D = (C2 * X * X).sum(1)
+        s, X, D = s_of(r)
         live = (s > 0) & (D > 0)
         ds = np.where(live[:, None], C2 * sin2 * (M - 2.0 * s[:, None] * X)
                       / np.where(live, D, 1.0)[:, None], 0.0)          # (rows, p)
