@@ -39,8 +39,17 @@ tree with the previous code differs in pbr/*.exr and those two keys of params.js
 Re-recorded for issue 15 (plain and normals, the 1D trees): the 1D level splits each g_d
 into s_0(theta_d) + s_1(theta_d) r(phi_d), free or faded (levels.curves_d), so those trees
 hold one more term per kind (and tree.json other 1D errors). auto2d, a 2D tree, is unchanged.
+
+Re-recorded with the machine's SIMD kernels pinned (KERNELS below): OpenBLAS and numpy pick
+their kernels by CPU, and those round differently. The hashes above came from an AVX-512
+Intel machine (OpenBLAS SkylakeX kernels; OPENBLAS_CORETYPE=SkylakeX reproduces plain
+c9547f67... on an AMD EPYC, whose own Haswell kernels give e51581b6...). The decompositions
+here run on OpenBLAS's Haswell kernels and numpy's AVX2 loops, which every x86-64 machine
+with AVX2 and FMA has, so the hashes should not depend on which such machine runs them
+(checked on one machine only: unpinned there, plain gives e51581b6...; pinned, 5ebacf8c...).
 """
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -51,20 +60,25 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 from tree_hash import tree_hash  # noqa: E402
 
+# The same kernels on every x86-64 machine with AVX2 and FMA (see above).
+KERNELS = {"OPENBLAS_CORETYPE": "Haswell",
+           "NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX "
+                                       "AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"}
+
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "c9547f67523118c39fcca6bfce253b3f28a4cfc8f2a754a28b383316f2adaabb"),
+              "5ebacf8c4790e7e6af68905424c2aa0612568288ca8b5bbf93c1028a67960112"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "9d6029ffcfb02a59252445669e912aa2ec7fcb0e72e110fdbc1c7038c6779ff2"),
+                "3bbcd074c77f5b510bea69aa33a498100967ab84f47c1bc7eeba9536fe9e5d03"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
-               "5eb99fda3b54f25c85ed8e372c332c84628a8526e6417cb7a3d96b1dac7037ff"),
+               "ba257ebd23fe0d5cedbde57f17c466d9128ffada6b8c0ef20dc75059a3c8adcf"),
 }
 
 
 def _run(*args):
     proc = subprocess.run([sys.executable, "-m", "ist_addon", *args], cwd=ROOT,
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env={**os.environ, **KERNELS})
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
