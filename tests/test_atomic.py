@@ -271,8 +271,8 @@ def test_every_output_honours_the_umask(tmp_path):
         ["synth", "--preset", "demo", "--size", "16", "--images", "30", "--out", t / "cap", "--quiet"],
         ["synth", "--preset", "tiny", "--size", "8", "--images", "3", "--format", "png8",
          "--sample-mask", "disk", "--out", t / "png", "--quiet"],
-        ["decompose", t / "cap", "-o", t / "t.ist", "--terms", "2"],
-        ["decompose", t / "cap", "-o", t / "t.ist", "--terms", "1", "--force"],
+        ["decompose", t / "cap", "-o", t / "t.ist", "--terms", "1", "--levels", "tabular", "--no-pbr"],
+        ["decompose", t / "cap", "-o", t / "t.ist", "--terms", "2", "--force"],   # replaced
         ["report", t / "t.ist", "--no-compare"],
         ["report", t / "t.ist", "-o", t / "rep", "--no-compare"],
         ["inspect", t / "cap", "--no-pixels", "--plot", t / "dirs.png"],

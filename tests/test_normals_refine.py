@@ -72,8 +72,14 @@ def embossed(tmp_path_factory):
                                      normals=True, seed=2))
 
 
+def FAST(**kw):
+    """Frames (Section 5) without the levels below the tables or the PBR fit, which they
+    do not feed."""
+    return Options(terms=2, normals="on", levels="tabular", pbr=False, **kw)
+
+
 def test_decompose_records_the_alternation(embossed):
-    tree = decompose(embossed, Options(terms=2, normals="on", normal_iterations=2))
+    tree = decompose(embossed, FAST(normal_iterations=2))
     rec = tree.errors["normals"]
     assert rec["init"] == "ward" and 1 <= rec["iterations"] <= 2
     trace = rec["trace"]
@@ -83,12 +89,11 @@ def test_decompose_records_the_alternation(embossed):
     assert all(r <= e + 1e-12 for r, e in zip(rec["refined"], trace))
     text = summary(tree, "t.ist", 1.0)
     assert f"{rec['iterations']} refinement iteration" in text and "error trace" in text
-    again = decompose(embossed, Options(terms=2, normals="on", normal_iterations=2))
-    assert np.array_equal(again.normals, tree.normals) and again.errors["normals"]["trace"] == trace
+    # that the same capture and seed give the same frames: test_golden's normals case
 
 
 def test_zero_iterations_keeps_the_ward_frames(embossed):
-    tree = decompose(embossed, Options(terms=2, normals="on", normal_iterations=0))
+    tree = decompose(embossed, FAST(normal_iterations=0))
     rec = tree.errors["normals"]
     assert rec["iterations"] == 0 and len(rec["trace"]) == 1 and rec["kept"] == 0
 
