@@ -47,6 +47,11 @@ c9547f67... on an AMD EPYC, whose own Haswell kernels give e51581b6...). The dec
 here run on OpenBLAS's Haswell kernels and numpy's AVX2 loops, which every x86-64 machine
 with AVX2 and FMA has, so the hashes should not depend on which such machine runs them
 (checked on one machine only: unpinned there, plain gives e51581b6...; pinned, 5ebacf8c...).
+
+Re-recorded for issue 15 (all cases, pinned kernels): the 2D maps' and 1D curves' weakly
+determined entries are push-pulled from their neighbours (levels.fill_weak), which moves
+g_d cells and theta_d rows with little weight (plain 5ebacf8c..., normals 3bbcd074...,
+auto2d ba257ebd... before).
 """
 
 import os
@@ -68,11 +73,11 @@ KERNELS = {"OPENBLAS_CORETYPE": "Haswell",
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "5ebacf8c4790e7e6af68905424c2aa0612568288ca8b5bbf93c1028a67960112"),
+              "9298f6c6ffa809178ebee7f2f5ed020d83a44e6737a6367f73d5265193fa0048"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "3bbcd074c77f5b510bea69aa33a498100967ab84f47c1bc7eeba9536fe9e5d03"),
+                "7919b4e5241aa09ebd3cbade596d0814fd81a25111d315a462f8bcb37ad596a7"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
-               "ba257ebd23fe0d5cedbde57f17c466d9128ffada6b8c0ef20dc75059a3c8adcf"),
+               "29667e2823b539ea3d99ee0a3b040f3af7a212125728ba11d83c57080f6103ab"),
 }
 
 

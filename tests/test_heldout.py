@@ -59,6 +59,16 @@ def test_command_prints_the_table_and_writes_json(run):
     assert "overall" in text and "oracle rel" in text and "top 2%" in text
 
 
+def test_the_1d_tree_predicts_better_than_half_the_oracle(run):
+    """Issue 15's goal on this sparse capture (50 training images): the 1D tree (the
+    default level) at most half the interpolation oracle, overall. Before the weakly seen
+    factor entries were filled (levels.fill_weak) it was 2.7 against the oracle's 0.57."""
+    _, doc = run
+    tree, oracle = doc["models"]["tree"]["relative"], doc["models"]["oracle"]["relative"]
+    print(f"\n[heldout] 1d tree {tree:.3f}, oracle {oracle:.3f}")
+    assert doc["level"] == "1d" and tree <= 0.5 * oracle
+
+
 def _direct(capture, entry, pred):
     """Relative RMS of pred on the unsaturated mask pixels, and on the brightest 2% by mean RGB."""
     photo, valid = read_image(capture, entry)

@@ -5,7 +5,7 @@ from g than the plain product s(theta_d) r(phi_d)."""
 
 import numpy as np
 
-from ist_addon.levels import curves_d, fade_d, rank1, split_d
+from ist_addon.levels import curves_d, fade_d, fill_g, rank1, split_d
 
 
 def _g():
@@ -95,4 +95,42 @@ def test_curves_choose_the_free_split_on_dense_data_and_the_fade_on_sparse_noisy
     fade = _err(g, ones, _model(*fade_d(gn, gc, td, seed=0)))
     print(f"\n[curves_d] sparse noisy fade: against the truth, chosen {chosen:.3f}, "
           f"free split {free:.3f}, fade {fade:.3f}")
-    assert chosen == fade < 0.7 * free
+    # the fade, with its few weakly seen theta_d rows filled from their neighbours (fill_weak)
+    assert abs(chosen - fade) < 0.02 * fade and chosen < 0.7 * free
+
+
+def test_curve_rows_without_data_follow_their_neighbours():
+    """A theta_d row whose g cells have no weight is interpolated (fill_weak), not left at
+    whatever the fit gave it; fully weighted rows keep the fit."""
+    g, td = _fade_g()
+    gc = np.ones_like(g)
+    gc[10:13] = 0.0                          # three rows unseen
+    s0, s1, r = curves_d(g, gc, td, seed=0)
+    full = _model(*curves_d(g, np.ones_like(g), td, seed=0))
+    got = _model(s0, s1, r)
+    assert _err(g, np.ones_like(g), got) < 0.02
+    rows = np.abs(got[10:13] - g[10:13]).max() / g[10:13].max()
+    print(f"\n[fill_weak] unseen theta_d rows: max error {rows:.3f} of g")
+    assert rows < 0.05
+    np.testing.assert_allclose(got[:8], full[:8], rtol=0.05)
+
+
+def test_g_cells_seen_only_far_from_the_lobe_take_their_neighbours():
+    """rho = g_0 + f_1 g_1: a g_1 cell whose data lie where f_1 ~ 0 is filled from its
+    neighbours (fill_g); g_0 is re-solved there, and well-seen cells are unchanged."""
+    n_h, n_d, n_p = 20, 6, 4
+    f1 = np.linspace(1.0, 0.0, n_h) ** 4
+    g0 = np.full((n_d, n_p, 3), 0.1)
+    g1 = np.full((n_d, n_p, 3), 2.0)
+    Rho = (g0.reshape(1, -1) + f1[:, None] * g1.reshape(1, -1))
+    Cw = np.ones_like(Rho)
+    weak = np.zeros((n_d, n_p, 3), bool)
+    weak[3, 2] = True                         # seen only at the last three theta_h
+    Cw[:-3, weak.ravel()] = 0.0
+    g = np.stack([g0.ravel(), g1.ravel()]).astype(float)
+    g[1, weak.ravel()] = 40.0                 # what a fit makes of a cell it barely sees
+    g[0, weak.ravel()] = 0.0
+    out = fill_g(Rho, Cw, np.stack([np.ones(n_h), f1]), g, (n_d, n_p))
+    np.testing.assert_allclose(out[:, ~weak.ravel()], g[:, ~weak.ravel()], rtol=1e-6)
+    np.testing.assert_allclose(out[1, weak.ravel()], 2.0, rtol=0.02)
+    np.testing.assert_allclose(out[0, weak.ravel()], 0.1, rtol=0.05)
