@@ -107,8 +107,8 @@ def test_heldout_error_bounds(result):
     lv = fig["levels"]
     print(json.dumps({k: {x: v[x] for x in ("rms", "relative", "median_shot_relative")}
                       for k, v in lv.items()}, indent=1))
-    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.147
-    # (median 0.085). With the old default mu = 10 they were 0.866 and 0.545: the shrunken
+    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.163
+    # (median 0.074). With the old default mu = 10 they were 0.866 and 0.545: the shrunken
     # weights let the brass highlight leak into the other bases (options.py, mu).
     assert lv["tabular"]["relative"] < 0.2
     assert lv["1d"]["relative"] < 0.25
@@ -123,6 +123,29 @@ def test_heldout_error_bounds(result):
     # Blender's node tree is the numpy tree, at oblique views too.
     assert lv["1d"]["nodes_vs_numpy_relative"] < 0.02
     assert abs(lv["1d"]["numpy_relight"]["relative"] - lv["1d"]["relative"]) < 0.02
+
+
+def test_the_tree_predicts_better_than_half_the_interpolation_oracle(result):
+    """Issue 15's yardstick on this capture: interpolation of the true BRDF values at the
+    training directions, mixed by the true masks (ist_addon.oracle, unmixed from the
+    gantry's photographs), scored beside the 1D tree on the same held-out references and
+    pixels (heldout.score). Measured: tree 0.163, oracle 0.621."""
+    from ist_addon.capture import load_capture
+    from ist_addon.geometry import texel_positions
+    from ist_addon.heldout import score
+    from ist_addon.istfile import load_tree
+    from ist_addon.oracle import InterpolationOracle
+    from ist_addon.relight import relight
+    work, _, _ = result
+    cap, ref = load_capture(work / "capture"), load_capture(work / "reference")
+    tree = load_tree(work / "tree-1d.ist")
+    pos = texel_positions(ref).reshape(-1, 3)
+    figs = score(ref, ref.entries, {
+        "tree": lambda e: relight(tree, e.light, e.view, e.intensity, positions=pos),
+        "oracle": InterpolationOracle(cap, cap.entries).predict})
+    t, o = figs["tree"]["relative"], figs["oracle"]["relative"]
+    print(f"\n[roundtrip] held-out: 1d tree {t:.3f}, interpolation oracle {o:.3f}")
+    assert t <= 0.5 * o
 
 
 def test_weights_separate_the_true_masks(result):
