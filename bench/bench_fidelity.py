@@ -8,7 +8,9 @@
    the mean Pearson r of each true mask with its weight map), the inlay's r, the mean
    tangent error where the material is >= 90% aluminium (normals.fit.tangent_error, deg),
    and the held-out relative RMS of `python -m ist_addon heldout CAPTURE --every 6`
-   with the same options. aniso_sep is the isotropic-grid run's separation.
+   with the same options. aniso_sep is the anisotropic-grid run's separation (Tree 3 on
+   the grid made for such materials, whose weights come from pooled samples: pooled.py);
+   the isotropic-grid run is printed beside it.
 2. roundtrip_1d, worst_shot (section 2): tools/roundtrip.py at its defaults (24 x 24
    texels, 12 views x 24 lights = 288 training shots, 16 held-out shots, K=3, 1d) for
    seeds 0, 1, 2: the Cycles node tree's held-out relative RMS, median of the 3 seeds,
@@ -208,7 +210,7 @@ def main(argv=None):
     from ist_addon.atomic import write_json
     write_json(RESULTS / "bench_fidelity.json", summary)
     print(f"figures: {RESULTS / 'bench_fidelity.json'} ({summary['seconds']:.0f} s)")
-    print(f"bench-fidelity: aniso_sep={aniso['isotropic']['separation']:.3f} "
+    print(f"bench-fidelity: aniso_sep={aniso['anisotropic']['separation']:.3f} "
           f"roundtrip_1d={np.median(rel):.3f} worst_shot={max(worst):.3f} auto_k={good}/{cases}")
 
 

@@ -88,13 +88,15 @@ def frames_block(block: RowBlock, how: FrameFit) -> tuple[np.ndarray, np.ndarray
                    workers=1,             # parallel blocks come from pool or Dask workers
                    iterations=SUBSET_ITERATIONS if image is not None else 100, subset=image,
                    polish_iterations=POLISH_ITERATIONS)
+    ward = fit.features()
     if image is None:
-        obs = Observations.from_samples(full, fit.anisotropy)
+        obs = Observations.from_samples(full, fit.anisotropy, ward=ward)
     elif full.shared_directions:
         obs = Observations.from_samples(full.subset(image), fit.anisotropy, wi=full.wi, wo=full.wo,
-                                        image=image.astype(np.int16 if cap.n_images < 32768 else np.int32))
+                                        image=image.astype(np.int16 if cap.n_images < 32768 else np.int32),
+                                        ward=ward)
     else:
-        obs = Observations.from_samples(full.subset(image), fit.anisotropy)
+        obs = Observations.from_samples(full.subset(image), fit.anisotropy, ward=ward)
     del full
     n, t = fit.normal, fit.tangent
     bad = np.linalg.norm(n, axis=-1) < 0.5

@@ -41,6 +41,8 @@ COEFF = {
     "grid_texel": 600.0,
     "texel_image": 14.0,
     "image": 40.0,
+    "pooled": 160.0,      # per texel-image with pooled weights (pooled.py; an estimate:
+                          # raw samples 48 B, the pooled ones 24 B, the steps' (S, K) arrays)
 }
 
 
@@ -168,6 +170,9 @@ def decompose_bytes(capture, opts, use_frames, n_rows):
     if use_frames:
         from .alternate import frames_bytes
         need += frames_bytes(capture)
+        from . import pooled
+        if pooled.applies(opts.grid, opts.color_on, use_frames, t, n_img):
+            need += t * n_img * COEFF["pooled"]
     return int(need)
 
 

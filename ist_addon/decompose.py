@@ -36,7 +36,10 @@ from .factor import Factorization, sacls
 from .grid import AnisoGrid, IsoGrid
 from .hints import Grid
 from .levels import grid_rows, tabular_bases, tree_levels
+from . import matrix, pooled
 from .matrix import ReflectanceMatrix, subsample
+from .normals.refine import Observations
+from .normals.tangent_fill import fill_tangents
 from .model import Capture
 from .options import RUN_ONLY
 from .options import DecomposeOptions as Options  # the option table; importers keep the name
@@ -189,13 +192,33 @@ def _images_read(matrix, d, t):
         matrix("fill", 0.0, "push-pull of the full rows")
 
 
+def pooled_weights(capture: Capture, opts: Options, grid: Grid, K: int, normals, tangents,
+                   ward: Observations, sub: ReflectanceMatrix, progress: Progress,
+                   runner: Optional[Any], block_texels: int) -> tuple[Factorization, tuple]:
+    """Step 2 by pooled.pooled_acls from the Ward start, W in the rows of `sub`; and the
+    pooled samples' normal equations for step 3 (pooled.cell_stats)."""
+    progress("weights", 0.0, "reading every texel's samples in its frame")
+    raw = matrix.raw_samples(capture, grid, normals, tangents, runner=runner,
+                             texels_per_block=block_texels)
+    flat = raw.tex[:, 0].astype(np.int64) * capture.width + raw.tex[:, 1]
+    W0 = pooled.ward_start(pooled.texel_features(ward.index, ward.ward, flat), K, opts.seed)
+    fit, P = pooled.coarse_to_fine(raw, grid, W0, opts.lam, opts.mu, opts.n_columns, progress=lambda d, t, v:
+                                   progress("weights", d / t, f"pooled ACLS with K={K}", v))
+    del raw
+    rows = np.searchsorted(flat, sub.texels[:, 0].astype(np.int64) * capture.width + sub.texels[:, 1])
+    stats = pooled.cell_stats(P, fit.W.astype(np.float64))
+    return replace(fit, W=fit.W[rows]), stats    # both row-major over the mask
+
+
 def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Optional[np.ndarray],
            tangents: Optional[np.ndarray], progress: Progress, K: Optional[int] = None,
            runner: Optional[Any] = None,
-           block_texels: int = DEFAULT_TEXELS_PER_BLOCK) -> Factored:
+           block_texels: int = DEFAULT_TEXELS_PER_BLOCK,
+           ward: Optional[Observations] = None) -> Factored:
     """Steps 1-5 in the given frames (the matrix in grid mode when there are frames; K
     given: no choice of K). progress reports matrix, terms, weights, basis and brdf.
-    runner (blocks.py, default in process) runs the matrix's pass block by block."""
+    runner (blocks.py, default in process) runs the matrix's pass block by block.
+    ward: the frames' Observations, whose Ward parameters start the pooled weights."""
     use_frames = normals is not None
     matrix = progress.sub("matrix", label="matrix").plan(
         stage_plan(capture, opts, use_frames, n_rows)["matrix"])
@@ -212,10 +235,16 @@ def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Op
         K, scores = choose_terms(Vf, Cf, opts, progress)
     elif K is None:
         K = int(opts.terms)  # type: ignore[call-overload]  # validated: a count
-    progress("weights", 0.0, f"SACLS with K={K}")
-    # Full confidence everywhere: the unweighted solver (one shared Gram) is exact and faster.
-    fit = sacls(Vf, K, opts.lam, opts.mu, C=None if Cf.min() >= 1 else Cf, seed=opts.seed)
-    progress("weights", 1.0, f"SACLS: {fit.n_iter} iterations", fit.objective[-1])
+    stats = None
+    if ward is not None and pooled.applies(grid.kind, opts.color_on, use_frames,
+                                           int(np.count_nonzero(capture.mask)), capture.n_images):
+        fit, stats = pooled_weights(capture, opts, grid, K, normals, tangents, ward, sub, progress,
+                             runner, block_texels)
+    else:
+        progress("weights", 0.0, f"SACLS with K={K}")
+        # Full confidence everywhere: the unweighted solver (one shared Gram) is exact and faster.
+        fit = sacls(Vf, K, opts.lam, opts.mu, C=None if Cf.min() >= 1 else Cf, seed=opts.seed)
+    progress("weights", 1.0, f"{fit.method}: {fit.n_iter} iterations", fit.objective[-1])
     # Step 3: W at the full rows' texels; tabular BRDFs from those rows (Section 4.4.2).
     index = {rc: i for i, rc in enumerate(map(tuple, sub.texels.tolist()))}
     rows_B = np.array([index[rc] for rc in map(tuple, full.texels.tolist())])
@@ -224,7 +253,7 @@ def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Op
     Vg, Cg = grid_rows(full, grid, capture)
     progress("basis", 0.25, "tabular H-steps")       # a quarter for the resampling, roughly
     rho, conf = tabular_bases(W_B, Vg, Cg, grid, opts.conf_floor, opts.color_on,
-                              progress=partial(_count, progress, "basis", 0.25, 1.0))
+                              progress=partial(_count, progress, "basis", 0.25, 1.0), pooled=stats)
     progress("basis", 1.0, f"{K} tabular basis BRDFs on a {'x'.join(map(str, grid.shape))} grid")
     # Steps 4-5, then energy conservation at every level (Section 4.3.1).
     levels = tree_levels(rho, conf, grid, opts, progress)
@@ -307,6 +336,9 @@ def _decompose(capture: Capture, opts: Options, progress, capture_hash: Optional
     if use_frames:                           # Section 5: frames, factor, refine and factor again
         frames = run.sub("normals", label="normals").plan(plan["normals"])
         normals, tangents, obs = texel_frames(capture, frames, opts.tangent_axis, runner=runner)
+        if aniso:                            # tangents where the lobe is round (tangent_fill.py)
+            tangents = fill_tangents(normals, tangents, obs.index, obs.anisotropy)
+        factor_in = partial(factor_in, ward=obs)
         f = factor_in(normals, tangents, run)
         f, normals, tangents, normal_record = alternate(
             f, normals, tangents, obs, factor_in, opts, aniso,

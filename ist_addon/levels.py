@@ -27,6 +27,7 @@ from .factor.steps import HStats
 from .hints import Grid, Seed
 from .hints import Progress as Counter
 from .matrix import ReflectanceMatrix, centre_dirs
+from .pooled import POOL_FULL
 from .model import Capture
 from .options import DecomposeOptions
 from .pushpull import push_pull, resample
@@ -61,11 +62,17 @@ def grid_rows(full: ReflectanceMatrix, grid: Grid, capture: Capture) -> tuple[np
                     f.reshape(-1, 3), c.reshape(-1, 3), tex=tex, n_tex=n)
 
 
-def _h_step(Wr, Vr, Cr, dw, fit_opts):
-    """One confidence-weighted, energy-constrained H-step: (n_cells, K) -> rho (K, n_cells)."""
+def _h_step(Wr, Vr, Cr, dw, fit_opts, extra=None):
+    """One confidence-weighted, energy-constrained H-step: (n_cells, K) -> rho (K, n_cells).
+    extra: (columns, G (n, K, K), B (n, K)) normal equations added at those columns."""
     st = HStats(Wr.shape[1], Vr.shape[1], weighted=True)
     st.add(Wr.astype(np.float64), Vr.astype(np.float64), Cr.astype(np.float64) ** 2)
-    return energy_h_step(st.gram(), st.Bh, dw, **fit_opts)[0].T
+    G, Bh = st.gram(), st.Bh
+    if extra is not None:
+        G, Bh = G.copy(), Bh.copy()
+        G[extra[0]] += extra[1]
+        Bh[extra[0]] += extra[2]
+    return energy_h_step(G, Bh, dw, **fit_opts)[0].T
 
 
 def _stack_channels(a):
@@ -75,10 +82,13 @@ def _stack_channels(a):
 
 
 def tabular_bases(W_B: np.ndarray, Vg: np.ndarray, Cg: np.ndarray, grid: Grid, conf_floor: float,
-                  color_on: str, progress: Optional[Counter] = None) -> tuple[np.ndarray, np.ndarray]:
+                  color_on: str, progress: Optional[Counter] = None,
+                  pooled: Optional[tuple] = None) -> tuple[np.ndarray, np.ndarray]:
     """H for the grid with W fixed: one energy-constrained H-step per channel (Sections
     4.3.1, 4.4.2), its dual solved to ENERGY_FIT's tolerance and the result scaled to be
     exactly feasible. Returns rho (K, n_cells, 3) and its confidence.
+    pooled: pooled.cell_stats of every texel's samples (colour on the BRDFs), added to
+    the full rows' normal equations cell by cell; its confidence raises theirs.
     progress(done, total) after each H-step."""
     n, m, _ = Vg.shape
     K = W_B.shape[1]
@@ -89,9 +99,16 @@ def tabular_bases(W_B: np.ndarray, Vg: np.ndarray, Cg: np.ndarray, grid: Grid, c
     fit_opts = ENERGY_FIT if grid.kind == "isotropic" else ANISO_ENERGY_FIT
     rho = np.zeros((K, m, 3))
     Vc = Vg[:, cols]
+    extra = None
+    if pooled is not None:
+        cells, Gp, Bp, _ = pooled
+        at = np.searchsorted(cols, cells)
+        inside = (at < len(cols)) & (cols[np.minimum(at, len(cols) - 1)] == cells)
+        extra = (at[inside], Gp[inside], Bp[inside])
     if color_on == "brdf":
         for ch in range(3):          # columns of different channels do not interact
-            rho[:, cols, ch] = _h_step(W_B, Vc[:, :, ch], Ce[:, :, ch], dw, fit_opts)
+            add = None if extra is None else (extra[0], extra[1], extra[2][:, :, ch])
+            rho[:, cols, ch] = _h_step(W_B, Vc[:, :, ch], Ce[:, :, ch], dw, fit_opts, add)
             if progress is not None:
                 progress(ch + 1, 3)
     else:                            # one gray basis, rows (texel, channel)
@@ -100,7 +117,25 @@ def tabular_bases(W_B: np.ndarray, Vg: np.ndarray, Cg: np.ndarray, grid: Grid, c
     wsum = np.abs(W_B).reshape(n, -1, K).sum(axis=1) if color_on == "weights" else np.abs(W_B)
     wn = wsum / np.maximum(wsum.sum(0, keepdims=True), 1e-12)
     conf = np.einsum("nt,nmc->tmc", wn, np.where(ok[None, :, None], Cg, 0.0))
+    if pooled is not None:
+        rho, conf = _pooled_fill(rho, conf, pooled, grid, ok)
     return rho, np.clip(conf, 0.0, 1.0)
+
+
+def _pooled_fill(rho, conf, pooled, grid, ok):
+    """With pooled samples, a basis's cells with fewer than POOL_FULL of its samples
+    (W-weighted) are push-pulled from the cells around (fill_weak), not taken from the
+    few full rows' own extrapolation; the pooled confidence raises the rows'."""
+    cells, _, _, cp = pooled
+    m = grid.n_cells
+    out = rho.copy()
+    for k in range(rho.shape[0]):
+        w = np.zeros((m, 3))
+        w[cells] = (cp[k] * POOL_FULL * ok[cells])[:, None]
+        out[k] = fill_weak(rho[k], w, grid.shape, POOL_FULL) * ok[:, None]
+    conf = conf.copy()
+    conf[:, cells, :] = np.maximum(conf[:, cells, :], (cp * ok[cells])[:, :, None])
+    return out, conf
 
 
 def grid_axes(grid: Grid) -> tuple[tuple[np.ndarray, ...], tuple[str, ...]]:

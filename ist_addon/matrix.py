@@ -639,6 +639,20 @@ def _stream_grid(capture, grid, cols, texA, texB, progress, sigma, w_full, order
     return A, B
 
 
+def raw_samples(capture, grid, normals, tangents, progress=None, runner=None,
+                texels_per_block=DEFAULT_TEXELS_PER_BLOCK):
+    """Every mask texel's raw samples in its own frame from one pass over the images,
+    block by block on `runner` (Section 5's frames; for pooled.py): a _RawSamples whose
+    texels are the mask's, row-major, and whose wi, wo (texel frame), f_r and conf are
+    (n_images, n, 3) float32."""
+    _check_frames(capture, normals)
+    p = _Pass(capture, "grid", None, grid=grid)
+    as64 = (lambda a: None if a is None else np.asarray(a, np.float64))
+    n = int(np.count_nonzero(capture.mask))
+    return _one_pass(p, None, None, as64(normals), as64(tangents), runner, progress,
+                     texels_per_block, n)[0]
+
+
 def _grid_of(grid):
     """IsoGrid() for None, make_grid for a name, else the grid itself."""
     return IsoGrid() if grid is None else (make_grid(grid) if isinstance(grid, str) else grid)

@@ -83,6 +83,15 @@ class WardFit:
         """max(alpha_x, alpha_y) / min(alpha_x, alpha_y) >= 1."""
         return np.maximum(self.alpha_x, self.alpha_y) / np.minimum(self.alpha_x, self.alpha_y)
 
+    def features(self):
+        """(N, C + 3) float32 log parameters that do not depend on the frame: log rho_d
+        per channel, log of the mean rho_s, log of the wider and of the narrower alpha
+        (the pooled weights' start, pooled.ward_start)."""
+        a, b = np.maximum(self.alpha_x, self.alpha_y), np.minimum(self.alpha_x, self.alpha_y)
+        return np.column_stack([np.log(np.maximum(self.rho_d, 0) + 1e-3),
+                                np.log(np.maximum(self.rho_s, 0).mean(axis=1) + 1e-4),
+                                np.log(a), np.log(b)]).astype(np.float32)
+
     def maps(self):
         """(normal map, tangent map) as (H,W,3) float32 images (zero outside the texels)."""
         where = SimpleNamespace(index=self.index, shape=self.shape)

@@ -47,9 +47,10 @@ class Observations:
     index: np.ndarray       # (N,) flat texel indices
     anisotropy: Optional[np.ndarray] = None   # (N,) Ward-fit alpha ratio, if known
     image: Optional[np.ndarray] = None   # (N,K) image of each observation, if a subset
+    ward: Optional[np.ndarray] = None    # (N,F) Ward-fit parameters (WardFit.features), if known
 
     @classmethod
-    def from_samples(cls, samples, anisotropy=None, image=None, wi=None, wo=None):
+    def from_samples(cls, samples, anisotropy=None, image=None, wi=None, wo=None, ward=None):
         """From a Samples; with image (N,K), its observations are those images of the
         shared directions wi, wo (M,3) (samples holds only the subset)."""
         Y, w = samples.gray()
@@ -59,7 +60,7 @@ class Observations:
                    wi=np.asarray(wi, np.float32), wo=np.asarray(wo, np.float32),
                    index=np.asarray(samples.index),
                    anisotropy=np.ones(len(Y)) if anisotropy is None else np.asarray(anisotropy),
-                   image=image)
+                   image=image, ward=ward)
 
     @classmethod
     def concat(cls, parts):
@@ -71,7 +72,7 @@ class Observations:
         shared = first.image is not None or first.wi.ndim == 2
         return cls(Y=cat("Y"), w=cat("w"), wi=first.wi if shared else cat("wi"),
                    wo=first.wo if shared else cat("wo"), index=cat("index"),
-                   anisotropy=cat("anisotropy"), image=cat("image"))
+                   anisotropy=cat("anisotropy"), image=cat("image"), ward=cat("ward"))
 
     def directions(self, sl):
         if self.image is not None:
@@ -84,10 +85,15 @@ class Observations:
         if self.image is not None:
             return Observations(Y=self.Y[sel], w=self.w[sel], wi=self.wi, wo=self.wo,
                                 index=self.index[sel], anisotropy=self.anisotropy[sel],
-                                image=self.image[sel])
+                                image=self.image[sel], ward=_pick(self.ward, sel))
         pick = (lambda a: a if a.ndim == 2 else a[sel])
         return Observations(Y=self.Y[sel], w=self.w[sel], wi=pick(self.wi), wo=pick(self.wo),
-                            index=self.index[sel], anisotropy=self.anisotropy[sel])
+                            index=self.index[sel], anisotropy=self.anisotropy[sel],
+                            ward=_pick(self.ward, sel))
+
+
+def _pick(a, sel):
+    return None if a is None else a[sel]
 
 
 class GrayModel:
