@@ -71,7 +71,8 @@ COST = {               # fixed,  texel-image, texel,  full row
     "score":           (0.15,   2e-7,        0.0,    0.0),
     "errors":          (0.05,   0.0,         0.0,    0.005),
     "errors_obs":      (0.02,   0.0,         0.0,    0.001),
-    "pbr":             (0.3,    0.0,         2e-6,   0.0),     # per basis (PER_TERM)
+    "pbr":             (0.6,    0.0,         2e-6,   0.0),     # per basis (PER_TERM): its fit, lattice nodes
+    "pooled":          (0.0,    1e-5,        0.0,    0.0),     # per basis: pooled.py's weights (aniso4: 28 s)
 }
 ANISO_COST = {         # the 64x64 w_h grid (1.8M cells): the same, where it differs
     "fill":            (0.0,    0.0,         0.0,    0.55),
@@ -80,7 +81,7 @@ ANISO_COST = {         # the 64x64 w_h grid (1.8M cells): the same, where it dif
     "brdf":            (12.0,   0.0,         0.0,    0.0),
     "errors":          (0.0,    0.0,         0.0,    0.05),
 }
-PER_TERM = ("weights", "basis", "basis_obs", "brdf", "pbr")
+PER_TERM = ("weights", "basis", "basis_obs", "brdf", "pbr", "pooled")
 
 
 def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) -> dict:
@@ -101,6 +102,8 @@ def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) 
         cost["brdf"] *= 0.5                                   # no 1D curves
     if not opts.pbr:
         cost["pbr"] = 0.0
+    if pooled.applies(opts.grid, opts.color_on, use_frames, t, capture.n_images):
+        cost["weights"] += cost["pooled"]
     if use_frames or not (capture.all_distant and capture.planar):      # grid mode
         cost["matrix"] = cost["read_frames" if use_frames else "read"] + cost["fill"]
     else:                                                               # observations mode
@@ -336,7 +339,7 @@ def _decompose(capture: Capture, opts: Options, progress, capture_hash: Optional
     if use_frames:                           # Section 5: frames, factor, refine and factor again
         frames = run.sub("normals", label="normals").plan(plan["normals"])
         normals, tangents, obs = texel_frames(capture, frames, opts.tangent_axis, runner=runner)
-        if aniso:                            # tangents where the lobe is round (tangent_fill.py)
+        if aniso and obs.anisotropy is not None:     # tangents where the lobe is round (tangent_fill.py)
             tangents = fill_tangents(normals, tangents, obs.index, obs.anisotropy)
         factor_in = partial(factor_in, ward=obs)
         f = factor_in(normals, tangents, run)
