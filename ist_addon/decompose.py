@@ -71,7 +71,7 @@ COST = {               # fixed,  texel-image, texel,  full row
     "score":           (0.15,   2e-7,        0.0,    0.0),
     "errors":          (0.05,   0.0,         0.0,    0.005),
     "errors_obs":      (0.02,   0.0,         0.0,    0.001),
-    "pbr":             (1.5,    0.0,         2e-6,   0.0),     # per basis (PER_TERM): its fit, lattice nodes (*)
+    "pbr":             (1.5,    0.0,         2e-6,   0.0),     # per basis: its fit, lattice nodes (*)
     "pooled":          (0.0,    1e-5,        0.0,    0.0),     # per basis: pooled.py's weights (aniso4: 28 s)
 }
 ANISO_COST = {         # the 64x64 w_h grid (1.8M cells): the same, where it differs

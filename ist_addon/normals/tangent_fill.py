@@ -1,14 +1,15 @@
 """Tangents where the Ward fit sees no anisotropy, from the anisotropic texels around.
 
 Section 5's Ward fit gives every texel a tangent, but where the lobe is round its
-direction is arbitrary.  A texel that is mostly wood and partly brushed metal still needs
+direction is arbitrary. A texel that is mostly wood and partly brushed metal still needs
 the metal's tangent for the metal's share: on the anisotropic grid its samples land in
 cells turned by its tangent, and an arbitrary one puts them where no other texel of the
 metal has its samples (issue 15, section 1, aniso4: the pooled weights' separation 0.864
-with the Ward tangents, 0.983 with these; 0.984 in the true frames).  Tangents are axes (t and -t are the same), so they are
-averaged as doubled angles about +z, weighted by how anisotropic each texel is
-(anisotropy - ROUND, 0 below), with a Gaussian of SIGMA texels; texels at least KEEP
-anisotropic keep their own, and every tangent is projected back into its texel's plane.
+with the Ward tangents, 0.983 with these; 0.984 in the true frames). Tangents are axes
+(t and -t are the same), so they are averaged as doubled angles about +z, weighted by
+how anisotropic each texel is (anisotropy - ROUND, 0 below), with a Gaussian of SIGMA
+texels; texels at least KEEP anisotropic keep their own, and every tangent is projected
+back into its texel's plane.
 """
 
 import numpy as np
