@@ -202,8 +202,9 @@ def pooled_acls(P: Pooled, W0: np.ndarray, lam: float, mu: float, n_columns: int
     at SPARSITY times and the sum-to-one weight at SUM_TO_ONE times SACLS's.  Measured
     on aniso4 (Ward frames, tangent_fill, the 64 grid alone from the Ward start;
     separation at convergence, lam / mu as used): 10 / 1000: 0.904; 100 / 1000: 0.84;
-    1 / 1000: 0.842; 10 / 100: 0.654; 1 / 100: 0.535.  A strong sum-to-one term keeps the tables' scale from drifting
-    into the weights; a weak sparsity term leaves the masks soft, as they are.
+    1 / 1000: 0.842; 10 / 100: 0.654; 1 / 100: 0.535.  A strong sum-to-one term keeps
+    the tables' scale from drifting into the weights; a weak sparsity term leaves the
+    masks soft, as they are.
     progress(done, total, value) after each alternation."""
     per_texel = 3 * len(P.t) / P.n_texels
     var = float(P.v.astype(np.float64).var())

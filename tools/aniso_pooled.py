@@ -55,7 +55,8 @@ def separation(W, flat, masks):
 
 def matrix_question(cap, grid, masks, normals, tangents, opts):
     """(true-mask residual, SACLS residual, SACLS's W, the sub-matrix's flat texels)."""
-    sub, _ = subsample_rows(cap, grid, normals, tangents)
+    sub, _ = matrix.subsample(cap, n_columns=50, n_rows=2, mode="grid", grid=grid,
+                              normals=normals, tangents=tangents)
     Vf, Cf = rows_for_fit(sub.V, sub.C, "brdf")
     C = np.ones_like(Vf) if Cf.min() >= 1 else Cf
     flat = sub.texels[:, 0].astype(np.int64) * cap.width + sub.texels[:, 1]
@@ -68,11 +69,6 @@ def matrix_question(cap, grid, masks, normals, tangents, opts):
         return float(np.sqrt((C * (Vf - W @ H) ** 2).sum() / (C * Vf ** 2).sum()))
     fit = sacls(Vf, K, opts.lam, opts.mu, C=None if Cf.min() >= 1 else Cf, seed=opts.seed)
     return resid(Wt), resid(fit.W), fit.W, flat
-
-
-def subsample_rows(cap, grid, normals, tangents):
-    return matrix.subsample(cap, n_columns=50, n_rows=2, mode="grid", grid=grid,
-                            normals=normals, tangents=tangents)
 
 
 def main(argv=None):
