@@ -20,8 +20,10 @@ Holding the device, so that a test does not depend on the machine's speed:
 `hold_moves_after(n)` makes the first move that starts after n camera triggers run
 (state Run) without end; `held` is set when it starts. It ends with the test's
 `release()` (the move then completes) or with the client's feed hold or soft reset (a
-cancel), which also ends the hold. A test that must cancel mid-plan waits for `held`,
-then sends its signal: the run cannot have finished first, however slow the machine.
+cancel), which also ends the hold; a feed hold before the move starts disarms it. A test
+that must cancel mid-plan waits for `held` (or, from another process, for the file
+`hold_moves_after(n, flag=PATH)` creates when the hold starts), then sends its signal:
+the run cannot have finished first, however slow the machine.
 """
 
 import os
@@ -111,6 +113,7 @@ class GrblSim:
         self._limit_code = None
         self._stop = False
         self._hold_after = None    # hold the first move after this many triggers
+        self._hold_flag = None     # a file created when that hold starts
         self._release = None       # a release() the device loop has still to apply
         self.held = threading.Event()
         self.master, self._slave = os.openpty()
@@ -125,10 +128,11 @@ class GrblSim:
         assert kind in ("mute", "error", "alarm", "limit", "short", "disconnect", "no_camera")
         self.faults.append(Fault(kind, match, nth, code))
 
-    def hold_moves_after(self, n_fired):
-        """Hold the first move that starts once n_fired triggers have fired (see the module doc)."""
+    def hold_moves_after(self, n_fired, flag=None):
+        """Hold the first move that starts once n_fired triggers have fired (see the module doc);
+        flag: a file created when the hold starts."""
         self.held.clear()
-        self._hold_after = n_fired
+        self._hold_after, self._hold_flag = n_fired, flag
 
     def release(self, hold_after=None):
         """End the hold: the held move completes; hold_after re-arms for a later move.
@@ -272,7 +276,7 @@ class GrblSim:
         self._line("<" + "|".join(fields) + ">")
 
     def _feed_hold(self):
-        self._end_hold()
+        self._end_hold(disarm=True)
         if self._state() == "Run":
             now = time.monotonic()
             self._held = self._segs[-1][3]
@@ -284,9 +288,14 @@ class GrblSim:
             target, self._held = self._held, None
             self._add_move(target)
 
-    def _end_hold(self):
-        """A feed hold or a reset ends a test's hold: the held move stops like any other."""
-        if self.held.is_set():
+    def _end_hold(self, disarm=False):
+        """A feed hold or a reset ends a test's hold: the held move stops like any other.
+
+        disarm (a feed hold, the first byte of a cancel): also a hold whose move has not
+        started, so a cancel that lands between moves never leaves the resume held. A reset
+        alone (every client sends one on connecting) keeps it armed.
+        """
+        if disarm or self.held.is_set():
             self._hold_after = None
             self.held.clear()
 
@@ -318,6 +327,8 @@ class GrblSim:
         if self._hold_after is not None and len(self.fired) >= self._hold_after and not self.held.is_set():
             end = np.inf                   # runs until release(), a feed hold or a reset
             self.held.set()
+            if self._hold_flag is not None:
+                Path(self._hold_flag).touch()
         self._segs.append((start, end, p0.copy(), target.copy()))
 
     # ------------------------------------------------------------ line execution

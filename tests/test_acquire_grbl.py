@@ -149,3 +149,23 @@ def test_feed_hold_and_cycle_start_resume_the_move(sim):
         assert st.state == "Hold:0" and st.mpos[0] < 300.0
         c.cycle_start()
         assert c.wait_idle(5, target={"X": 300.0}).mpos[0] == 300.0
+
+
+def test_a_cancel_between_moves_disarms_the_test_hold(sim, tmp_path):
+    """grbl_sim's hold (tests that cancel mid-plan): a reset on connecting keeps it armed; a
+    feed hold that lands before the held move starts disarms it, so the resume is not held
+    (the CI failure of session 9: the panel test's cancel came between moves, its resume
+    then waited on a hold no one would end)."""
+    flag = tmp_path / "held"
+    sim.hold_moves_after(0, flag=flag)
+    with homed(sim) as c:              # connect() soft-resets: still armed
+        c.command("G90 G0 X10")
+        assert sim.held.wait(2) and flag.exists() and c.status().base == "Run"
+        assert c.stop() == "feed hold sent; soft reset done" and not sim.held.is_set()
+    flag.unlink()
+    sim.hold_moves_after(0, flag=flag)
+    with homed(sim) as c:
+        c.feed_hold()                  # the cancel, before any move
+        c.reset()
+        assert c.move_to({"X": 20.0}, timeout=5).mpos[0] == 20.0
+        assert not sim.held.is_set() and not flag.exists()

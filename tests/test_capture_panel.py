@@ -181,9 +181,10 @@ def cancel():
     # the gantry holds the move to shot 2 until the cancel: the client must not time out first
     configure("cancel", move_timeout=600.0)
     s = capture_ops.CaptureSession.from_scene(scene, wm).start()
-    t = time.monotonic() + 60
-    while s.tick() == "RUNNING" and wm.ist_capture_job.done < 2 and time.monotonic() < t:
-        time.sleep(0.01)
+    t = time.monotonic() + 120
+    while s.tick() == "RUNNING" and time.monotonic() < t and not (
+            wm.ist_capture_job.done >= 2 and os.path.exists(P["held_flag"])):
+        time.sleep(0.01)            # until the gantry holds the move to shot 2 (grbl_sim)
     during = {"state": job_state(), "status": status(),
               "poll": bpy.ops.ist.capture_cancel.poll(), "start_poll": bpy.ops.ist.capture_start.poll()}
     t0 = time.monotonic()
@@ -343,12 +344,14 @@ def run(tmp_path_factory):
             "fresh": GrblSim(inc["mute"]), "cancel": GrblSim(inc["cancel"])}
     sims["alarm"].inject("alarm", r"^G90 G0", nth=3, code=1)
     sims["mute"].inject("mute", r"^G90 G0", nth=2)
-    sims["cancel"].hold_moves_after(2)     # held until the cancel lands, on any machine
+    held_flag = work / "cancel_held"
+    sims["cancel"].hold_moves_after(2, flag=held_flag)     # held until the cancel lands, on any machine
     params = {"work": str(work), "plan": str(work / "plan.json"),
               "sims": {n: s.port for n, s in sims.items()},
               "incoming": {n: str(d) for n, d in inc.items()},
               "out": {n: str(work / f"cap_{n}") for n in ("full", "alarm", "mute", "cancel")},
-              "camera": f"{sys.executable} {camera}", "trigger": TRIGGER}
+              "camera": f"{sys.executable} {camera}", "trigger": TRIGGER,
+              "held_flag": str(held_flag)}
     raw = make_raw_capture(work / "raw")
     doc = json.loads((raw / "capture.json").read_text())
     doc["acquire"] = {"plan": "plan.json", "plan_sha256": "0" * 64, "shots": 2, "done": 2,
