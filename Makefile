@@ -20,8 +20,9 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
 	@touch $(STAMP)
 
+# Two workers, one test file each at a time (the machine has 2 cores; serial it is about 16 min).
 test: $(STAMP) package
-	@$(PY) -m pytest -q tests; rc=$$?; \
+	@$(PY) -m pytest -q -n 2 --dist loadfile tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo 'make test: pytest collected no tests' >&2; fi; exit $$rc
 
 # The browser test (tests/test_report_browser.py) drives the system's Chromium through

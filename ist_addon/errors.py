@@ -9,6 +9,7 @@ Python's warnings machinery as one line "warning: ..." on stderr.
 """
 
 import json
+import os
 import warnings
 
 QUOTE_LIMIT = 80          # characters of one quoted value
@@ -64,6 +65,11 @@ def name(text, limit=QUOTE_LIMIT):
     return quote(text, limit)
 
 
+def path_name(path, limit=PATH_LIMIT):
+    """A file's path as a message shows it (name): whole up to PATH_LIMIT characters."""
+    return name(os.fspath(path), limit)
+
+
 class ISTError(Exception):
     """A user-facing error. The message names the file, the entry and the problem; it is
     cut to MESSAGE_LIMIT characters whatever the call site passes."""
@@ -79,7 +85,7 @@ class CaptureError(ISTError):
 
     def __init__(self, file, problem, entry=None):
         self.file, self.problem, self.entry = str(file), clip(problem), entry
-        shown = name(self.file, PATH_LIMIT)
+        shown = path_name(self.file)
         where = shown if entry is None else f"{shown}, {entry}"
         super().__init__(f"{where}: {self.problem}")
 

@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 from . import atomic
-from .errors import ISTError, name
+from .errors import ISTError, name, path_name
 from .paths import reason
 
 KINDS = ("file", "folder", "into")
@@ -59,7 +59,7 @@ def check_output(path, *, kind="file", force=False, replaceable=None, what=None,
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
     path = Path(path)
     if not str(path) or "\0" in str(path):
-        raise ISTError(f"{option} {name(str(path))}: not a usable path")
+        raise ISTError(f"{option} {path_name(path)}: not a usable path")
     where = _existing_ancestor(path.parent, path) if parents else _parent(path)
     if kind == "into":
         st = _stat(path)
@@ -70,7 +70,7 @@ def check_output(path, *, kind="file", force=False, replaceable=None, what=None,
             clash = [t for t in targets if os.path.lexists(path / t)]
             if clash and not force:
                 raise ISTError(f"{path}: already holds {len(clash)} of the files to write "
-                               f"(e.g. {name(str(clash[0]))}); pass --force to replace them")
+                               f"(e.g. {path_name(clash[0])}); pass --force to replace them")
             return path
         _probe(where, path)
         return path

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ISTError, name, warn
+from ..errors import ISTError, path_name, warn
 from . import aruco
 from .camera import Camera
 from .photos import gray8
@@ -73,13 +73,13 @@ def calibrate(paths, spec, fix_k3=False, zero_tangent=False):
     size = dets[0].size
     for d in dets[1:]:
         if d.size != size:
-            raise ISTError(f"{name(str(d.path))}: photo is {d.size[0]}x{d.size[1]}, but "
-                           f"{name(str(dets[0].path))} is {size[0]}x{size[1]}; one camera "
+            raise ISTError(f"{path_name(d.path)}: photo is {d.size[0]}x{d.size[1]}, but "
+                           f"{path_name(dets[0].path)} is {size[0]}x{size[1]}; one camera "
                            "setting (resolution, orientation) per calibration")
     used = [d for d in dets if d.count >= MIN_CORNERS]
     skipped = [d for d in dets if d.count < MIN_CORNERS]
     if len(used) < MIN_PHOTOS:
-        few = ", ".join(f"{name(str(d.path))} ({d.count})" for d in skipped[:12])
+        few = ", ".join(f"{path_name(d.path)} ({d.count})" for d in skipped[:12])
         more = f" and {len(skipped) - 12} more" if len(skipped) > 12 else ""
         raise ISTError(f"too few ChArUco corners: {len(used)} of {len(dets)} photos have at "
                        f"least {MIN_CORNERS} corners of the {spec.squares[0]}x{spec.squares[1]} "
@@ -87,7 +87,7 @@ def calibrate(paths, spec, fix_k3=False, zero_tangent=False):
                        f"{few}{more}. Check the board file, the dictionary and the focus")
     if skipped:
         warn(f"{len(skipped)} photo(s) with fewer than {MIN_CORNERS} corners not used: "
-             + ", ".join(f"{name(str(d.path))} ({d.count})" for d in skipped[:12]))
+             + ", ".join(f"{path_name(d.path)} ({d.count})" for d in skipped[:12]))
     flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (cv2.CALIB_ZERO_TANGENT_DIST if zero_tangent else 0)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
     obj = [d.obj.astype(np.float32) for d in used]

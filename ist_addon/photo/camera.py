@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ISTError, name, quote
+from ..errors import ISTError, path_name, quote
 from .target import read_json
 
 FORMAT = "ist-camera"
@@ -49,7 +49,7 @@ class Camera:
 def load_camera(path):
     """Camera of an ist-camera JSON file; one ISTError naming the file and the field."""
     obj = read_json(path, FORMAT)
-    where = name(str(path))
+    where = path_name(path)
     try:
         K = np.asarray(obj["K"], dtype=float)
         dist = np.asarray(obj["distortion"], dtype=float).ravel()

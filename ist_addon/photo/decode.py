@@ -20,7 +20,7 @@ photo, so a texel saturated in every photo has trust 0.
 
 import numpy as np
 
-from ..errors import ISTError, name
+from ..errors import ISTError, path_name
 from ..imageio import ImageReadError, read_pixels, srgb_to_linear
 from .raw_capture import RAW_SUFFIXES
 
@@ -73,7 +73,7 @@ def _raw(path, white_balance):
                 kw["use_camera_wb"] = True
             rgb16 = raw.postprocess(**kw)
     except (rawpy.LibRawError, OSError) as exc:
-        raise ISTError(f"{name(str(path))}: cannot decode the RAW file ({exc})") from None
+        raise ISTError(f"{path_name(path)}: cannot decode the RAW file ({exc})") from None
     code = rgb16.astype(np.float32) / 65535.0
     # Multipliers above 1 push clipped sensor values past 65535: clipped either way.
     return code, code >= SATURATION
@@ -88,7 +88,7 @@ def read_photo(path, white_balance=None):
     try:
         img = read_pixels(path)
     except ImageReadError as exc:
-        raise ISTError(f"{name(str(path))}: {exc.problem}") from None
+        raise ISTError(f"{path_name(path)}: {exc.problem}") from None
     if not img.header.is_integer:
         rgb = np.nan_to_num(img.rgb, nan=0.0, posinf=0.0, neginf=0.0)
         np.maximum(rgb, 0.0, out=rgb)
@@ -108,7 +108,7 @@ def merge(photos, white_balance=None):
         if shape is None:
             shape = lin.shape
         elif lin.shape != shape:
-            raise ISTError(f"{name(str(ph.path))}: {lin.shape[1]}x{lin.shape[0]} differs from the "
+            raise ISTError(f"{path_name(ph.path)}: {lin.shape[1]}x{lin.shape[0]} differs from the "
                            f"bracket's first photo ({shape[1]}x{shape[0]})")
         clipped = _channels(sat, np.logical_or)
         w = np.ones(shape[:2], np.float32) if code is None else _pixel_hat(code, clipped)

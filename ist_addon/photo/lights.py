@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import ISTError, name
+from ..errors import ISTError, path_name
 from ..imageio import read_pixels
 from .camera import TO_VIEW_FRAME
 
@@ -106,11 +106,11 @@ def sphere_from_mask(path):
     inside = (m >= 0.5).astype(np.uint8)
     n, labels, stats, _ = cv2().connectedComponentsWithStats(inside, connectivity=4)
     if n < 2:
-        raise ISTError(f"{name(str(path))}: the mask has no sphere (no pixel >= half of white)")
+        raise ISTError(f"{path_name(path)}: the mask has no sphere (no pixel >= half of white)")
     big = 1 + int(np.argmax(stats[1:, cv2().CC_STAT_AREA]))
     area = int(stats[big, cv2().CC_STAT_AREA])
     if area < np.pi * MIN_RADIUS_PX ** 2:
-        raise ISTError(f"{name(str(path))}: the mask's largest blob has {area} pixels, too "
+        raise ISTError(f"{path_name(path)}: the mask's largest blob has {area} pixels, too "
                        f"small for a sphere (radius >= {MIN_RADIUS_PX:g} px)")
     # Keep the blob's own rim: values of other blobs and holes do not make crossings.
     keep = labels == big
@@ -121,7 +121,7 @@ def sphere_from_mask(path):
     cx, cy, r = fit_circle(pts)
     rms = float(np.sqrt(np.mean((np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) - r) ** 2)))
     if not (np.isfinite(r) and r >= MIN_RADIUS_PX) or rms > max(1.0, 0.03 * r):
-        raise ISTError(f"{name(str(path))}: the mask's outline is not a circle (fit radius "
+        raise ISTError(f"{path_name(path)}: the mask's outline is not a circle (fit radius "
                        f"{r:.1f} px, RMS distance {rms:.2f} px)")
     h, w = m.shape
     return Sphere(cx, cy, r, rms, (w, h), pts)
@@ -143,14 +143,14 @@ def find_highlight(path, sphere):
     img = read_pixels(path)
     h, w = img.rgb.shape[:2]
     if (w, h) != tuple(sphere.size):
-        raise ISTError(f"{name(str(path))}: image is {w}x{h}, the sphere mask is "
+        raise ISTError(f"{path_name(path)}: image is {w}x{h}, the sphere mask is "
                        f"{sphere.size[0]}x{sphere.size[1]}")
     inside = sphere.inside(EDGE_BAND)
     lum = np.nan_to_num(img.rgb.max(axis=2).astype(np.float64))
     lum[~inside] = 0.0
     peak = float(lum.max())
     if not peak > 0:
-        raise ISTError(f"{name(str(path))}: no highlight on the sphere (all black inside the mask)")
+        raise ISTError(f"{path_name(path)}: no highlight on the sphere (all black inside the mask)")
     sat = inside & ~img.valid.all(axis=2) if img.header.is_integer else None
     if sat is not None and sat.any():
         _, labels, stats, _ = cv2().connectedComponentsWithStats(sat.astype(np.uint8), connectivity=8)
@@ -159,7 +159,7 @@ def find_highlight(path, sphere):
         return Highlight(float(cc.mean()), float(rr.mean()), True, len(rr))
     floor = float(np.median(lum[inside]))
     if peak <= 2 * floor + 1e-6:
-        raise ISTError(f"{name(str(path))}: no highlight on the sphere (peak {peak:.3g} is not "
+        raise ISTError(f"{path_name(path)}: no highlight on the sphere (peak {peak:.3g} is not "
                        f"above twice the median {floor:.3g})")
     top = lum >= 0.5 * (peak + floor)
     _, labels = cv2().connectedComponents(top.astype(np.uint8), connectivity=8)
@@ -216,7 +216,7 @@ def calibrate_lights(images, mask, camera=None):
     """[(path, direction (3,), Highlight)] for the photos `images` of the sphere in `mask`."""
     sphere = sphere_from_mask(mask)
     if camera is not None and tuple(camera.size) != tuple(sphere.size):
-        raise ISTError(f"{name(str(mask))}: mask is {sphere.size[0]}x{sphere.size[1]}, the camera "
+        raise ISTError(f"{path_name(mask)}: mask is {sphere.size[0]}x{sphere.size[1]}, the camera "
                        f"file was calibrated at {camera.size[0]}x{camera.size[1]}")
     cone = silhouette_cone(camera, sphere.edge) if camera is not None else None
     out = []

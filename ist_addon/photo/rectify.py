@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import replace_folder, write_file, write_json
-from ..errors import ISTError, name, warn
+from ..errors import ISTError, path_name, warn
 from ..imageio import oiio_module, write_exr
 from . import aruco
 from .camera import load_camera
@@ -66,7 +66,7 @@ def write_uint32(path, rgb, conf):
         spec = oiio.ImageSpec(w, h, 3, "uint")
         spec.attribute("compression", "zip")
         if out is None or not out.open(tmp, spec) or not out.write_image(codes) or not out.close():
-            raise ISTError(f"{name(str(path))}: cannot write the TIFF "
+            raise ISTError(f"{path_name(path)}: cannot write the TIFF "
                            f"({oiio.geterror() if out is None else out.geterror()})")
     write_file(path, write)
     return scale / TOP            # pixel = code / TOP / exposure = rgb
@@ -87,11 +87,11 @@ def rectify(raw_path, out, texels=64, camera_path=None, skip_bad=False, force=Fa
     raw = load_raw_capture(raw_path)
     target_file = target_path if target_path is not None else raw.target
     if target_file is None:
-        raise ISTError(f"{name(str(raw.manifest))}: names no target file; pass --target "
+        raise ISTError(f"{path_name(raw.manifest)}: names no target file; pass --target "
                        f"target.json (the file `python -m ist_addon target` wrote with the print)")
     cam_file = camera_path if camera_path is not None else raw.camera
     if cam_file is None:
-        raise ISTError(f"{name(str(raw.manifest))}: names no camera file; pass --camera camera.json")
+        raise ISTError(f"{path_name(raw.manifest)}: names no camera file; pass --camera camera.json")
     camera = load_camera(cam_file)
     target = load_target(target_file)
     size_m = (target.sample_mm[0] / 1000.0, target.sample_mm[1] / 1000.0)
@@ -106,13 +106,13 @@ def rectify(raw_path, out, texels=64, camera_path=None, skip_bad=False, force=Fa
         (tmp / "images").mkdir()
         (tmp / "confidence").mkdir()
         for k, e in enumerate(raw.entries):
-            label = name(str(e.photos[0].path.relative_to(raw.root)))
+            label = path_name(e.photos[0].path.relative_to(raw.root))
             report("rectify", k / n, f"entry {k + 1}/{n}: {label}")
             rgb, trust = merge(e.photos, raw.white_balance)
             rows, cols = rgb.shape[:2]
             if (cols, rows) != tuple(camera.size):
                 raise ISTError(f"{label}: photo is {cols}x{rows} but the camera file "
-                               f"{name(str(cam_file))} was calibrated at "
+                               f"{path_name(cam_file)} was calibrated at "
                                f"{camera.size[0]}x{camera.size[1]}")
             try:
                 pose = register(detection_image(rgb), target, camera, label, det, max_rms_px)
@@ -141,7 +141,7 @@ def rectify(raw_path, out, texels=64, camera_path=None, skip_bad=False, force=Fa
             res.poses.append(pose)
             res.sub.append(sub)
         if not res.entries:
-            raise ISTError(f"{name(str(raw.manifest))}: no photo could be registered "
+            raise ISTError(f"{path_name(raw.manifest)}: no photo could be registered "
                            f"({len(res.skipped)} skipped)")
         manifest = {"format": "ist-capture", "version": 1,
                     "name": raw.name or raw.root.name, "rectified": True,

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ISTError, name, quote
+from ..errors import ISTError, path_name, quote
 from . import aruco
 
 TARGET_FORMAT = "ist-target"
@@ -228,16 +228,16 @@ def read_json(path, fmt):
         with open(path, encoding="utf-8") as f:
             obj = json.load(f)
     except FileNotFoundError:
-        raise ISTError(f"{name(str(path))}: file not found") from None
+        raise ISTError(f"{path_name(path)}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ISTError(f"{name(str(path))}: cannot read ({exc})") from None
+        raise ISTError(f"{path_name(path)}: cannot read ({exc})") from None
     except json.JSONDecodeError as exc:
-        raise ISTError(f"{name(str(path))}: not JSON ({exc.msg}, line {exc.lineno})") from None
+        raise ISTError(f"{path_name(path)}: not JSON ({exc.msg}, line {exc.lineno})") from None
     if not isinstance(obj, dict) or obj.get("format") != fmt:
         got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
-        raise ISTError(f"{name(str(path))}: not an {fmt} file (format {quote(got)})")
+        raise ISTError(f"{path_name(path)}: not an {fmt} file (format {quote(got)})")
     if obj.get("version") != VERSION or isinstance(obj.get("version"), bool):
-        raise ISTError(f"{name(str(path))}: version {quote(obj.get('version'))} is not supported "
+        raise ISTError(f"{path_name(path)}: version {quote(obj.get('version'))} is not supported "
                        f"(expected {VERSION})")
     return obj
 
@@ -245,7 +245,7 @@ def read_json(path, fmt):
 def load_board(path):
     """BoardSpec of an ist-charuco JSON file; one ISTError naming the file and the field."""
     obj = read_json(path, BOARD_FORMAT)
-    where = name(str(path))
+    where = path_name(path)
     for key in ("dictionary", "squares", "square_mm", "marker_mm"):
         if key not in obj:
             raise ISTError(f"{where}: missing field {quote(key)}")
@@ -274,7 +274,7 @@ class TargetSpec:
 def load_target(path):
     """TargetSpec of an ist-target JSON file; one ISTError naming the file and the entry."""
     obj = read_json(path, TARGET_FORMAT)
-    where = name(str(path))
+    where = path_name(path)
     aruco.dictionary(obj.get("dictionary"), where=f"{where}: dictionary")
     sm = obj.get("sample_mm")
     if not (isinstance(sm, list) and len(sm) == 2 and all(

@@ -11,7 +11,7 @@ ChArUco board (format ist-charuco): squares, square and marker size, dictionary,
 from pathlib import Path
 
 from ..atomic import write_json
-from ..errors import ISTError, name
+from ..errors import ISTError, path_name
 from ..outputs import check_output
 from . import aruco, drawing, target
 
@@ -43,10 +43,10 @@ def add_arguments(p):
 def run(args):
     kind = args.out.suffix.lower()
     if kind not in (".pdf", ".png"):
-        raise ISTError(f"--out {name(str(args.out))}: must end in .pdf or .png")
+        raise ISTError(f"--out {path_name(args.out)}: must end in .pdf or .png")
     js = args.json or args.out.with_suffix(".json")
     if js.resolve() == args.out.resolve():
-        raise ISTError(f"--json {name(str(js))}: must differ from --out")
+        raise ISTError(f"--json {path_name(js)}: must differ from --out")
     if kind == ".png" and not (50 <= args.dpi <= 4800):
         raise ISTError(f"--dpi: between 50 and 4800, got {args.dpi:g}")
     if args.charuco:
