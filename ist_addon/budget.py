@@ -41,8 +41,10 @@ COEFF = {
     "grid_texel": 600.0,
     "texel_image": 14.0,
     "image": 40.0,
-    "pooled": 160.0,      # per texel-image with pooled weights (pooled.py; an estimate:
+    "pooled": 160.0,      # per texel-image with pooled samples (pooled.py; an estimate:
                           # raw samples 48 B, the pooled ones 24 B, the steps' (S, K) arrays)
+    "pooled_splat": 900.0,  # the same splatted to 8 cells for the isotropic bases alone
+                            # (measured: 740 B on the DiLiGenT ball, 1.5M texel-images, K=1)
 }
 
 
@@ -171,8 +173,8 @@ def decompose_bytes(capture, opts, use_frames, n_rows):
         from .alternate import frames_bytes
         need += frames_bytes(capture)
         from . import pooled
-        if pooled.applies(opts.grid, opts.color_on, use_frames, t, n_img):
-            need += t * n_img * COEFF["pooled"]
+        if pooled.feeds_bases(opts.grid, opts.color_on, use_frames, t, n_img):
+            need += t * n_img * COEFF["pooled" if pooled.corners(opts.grid) == 1 else "pooled_splat"]
     return int(need)
 
 

@@ -73,6 +73,7 @@ COST = {               # fixed,  texel-image, texel,  full row
     "errors_obs":      (0.02,   0.0,         0.0,    0.001),
     "pbr":             (1.5,    0.0,         2e-6,   0.0),     # per basis: its fit, lattice nodes (*)
     "pooled":          (0.0,    1e-5,        0.0,    0.0),     # per basis: pooled.py's weights (aniso4: 28 s)
+    "pool_rows":       (0.0,    7e-6,        0.0,    0.0),     # pooled samples for the bases alone (ball: 7 us)
 }
 ANISO_COST = {         # the 64x64 w_h grid (1.8M cells): the same, where it differs
     "fill":            (0.0,    0.0,         0.0,    0.55),
@@ -107,6 +108,8 @@ def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) 
         cost["pbr"] = 0.0
     if pooled.applies(opts.grid, opts.color_on, use_frames, t, capture.n_images):
         cost["weights"] += cost["pooled"]
+    elif pooled.feeds_bases(opts.grid, opts.color_on, use_frames, t, capture.n_images):
+        cost["basis"] += cost["pool_rows"]
     if use_frames or not (capture.all_distant and capture.planar):      # grid mode
         cost["matrix"] = cost["read_frames" if use_frames else "read"] + cost["fill"]
     else:                                                               # observations mode
@@ -216,6 +219,21 @@ def pooled_weights(capture: Capture, opts: Options, grid: Grid, K: int, normals,
     return replace(fit, W=fit.W[rows]), stats    # both row-major over the mask
 
 
+def pooled_bases(capture: Capture, grid: Grid, normals, tangents, fit: Factorization,
+                 sub: ReflectanceMatrix, progress: Progress, runner: Optional[Any],
+                 block_texels: int) -> tuple:
+    """Every texel's samples in its frame, W fixed at SACLS's: the normal equations that
+    step 3 adds to the full rows' (pooled.cell_stats; pooled.py's module doc)."""
+    progress("basis", 0.0, "reading every texel's samples in its frame")
+    raw = matrix.raw_samples(capture, grid, normals, tangents, runner=runner,
+                             texels_per_block=block_texels)
+    flat = raw.tex[:, 0].astype(np.int64) * capture.width + raw.tex[:, 1]
+    P = pooled.pool(raw, grid, splatted=True)
+    del raw
+    rows = np.searchsorted(sub.texels[:, 0].astype(np.int64) * capture.width + sub.texels[:, 1], flat)
+    return pooled.cell_stats(P, fit.W[rows].astype(np.float64))
+
+
 def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Optional[np.ndarray],
            tangents: Optional[np.ndarray], progress: Progress, K: Optional[int] = None,
            runner: Optional[Any] = None,
@@ -255,6 +273,9 @@ def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Op
     index = {rc: i for i, rc in enumerate(map(tuple, sub.texels.tolist()))}
     rows_B = np.array([index[rc] for rc in map(tuple, full.texels.tolist())])
     W_B = fit.W[rows_B] if opts.color_on == "brdf" else fit.W.reshape(-1, 3, K)[rows_B].reshape(-1, K)
+    if stats is None and pooled.feeds_bases(grid.kind, opts.color_on, use_frames,
+                                            int(np.count_nonzero(capture.mask)), capture.n_images):
+        stats = pooled_bases(capture, grid, normals, tangents, fit, sub, progress, runner, block_texels)
     progress("basis", 0.0, "resampling the full rows onto the grid")
     Vg, Cg = grid_rows(full, grid, capture)
     progress("basis", 0.25, "tabular H-steps")       # a quarter for the resampling, roughly

@@ -34,7 +34,15 @@ The pooled samples also feed step 3: their normal equations (cell_stats) are add
 the full rows' in levels.tabular_bases, and a basis's cells with few samples are
 push-pulled from their neighbours rather than taken from the few full rows'
 extrapolation (held-out relative RMS of the tabular level on aniso4 0.844 -> 0.797,
-median image 0.507 -> 0.245).
+median image 0.507 -> 0.245).  On the isotropic grid in texel frames they feed step 3
+alone (feeds_bases; the weights stay SACLS's), splatted to the cells around each sample
+as the full rows are: on a sphere the ~100 full rows hold a highlight a few degrees
+wide in a few dozen samples, every texel in thousands. DiLiGenT ball, 80 of 96 lights,
+the 16 others relit (`heldout --every 6`): held-out relative RMS of the 1D tree
+0.106 -> 0.093, of the tabular level 0.121 -> 0.084; with the true normals in place of
+the Ward fit's, 1D 0.095 -> 0.065, its brightest 2% 0.32 -> 0.18 (the peak at
+theta_h < 4 deg had been 25-38% low). synth --normals, 48 x 48, 240 images, 1% noise,
+--terms 3, every 6th held out: 1D 0.274 -> 0.251.
 """
 
 from dataclasses import dataclass
@@ -77,12 +85,27 @@ class Pooled:
         return len(self.cells)
 
 
+def corners(grid_kind: str) -> int:
+    """Pooled samples per raw sample: 1 (the nearest cell) on the anisotropic grid, whose
+    weights pool too (applies); the 2^3 cells around it, splatted, on the isotropic one."""
+    return 1 if grid_kind == "anisotropic" else 8
+
+
+def feeds_bases(grid_kind: str, color_on: str, use_frames: bool, n_texels: int,
+                n_images: int) -> bool:
+    """Whether step 3's tabular bases take every texel's pooled samples (cell_stats):
+    Tree 3 (per-texel frames) with colour on the BRDFs, when the pooled samples fit
+    (MAX_SAMPLES). In one shared frame every texel sees the same cells, so the full rows
+    already cover them; in per-texel frames each texel's samples sit at its own."""
+    return (use_frames and color_on == "brdf"
+            and n_texels * n_images * corners(grid_kind) <= MAX_SAMPLES)
+
+
 def applies(grid_kind: str, color_on: str, use_frames: bool, n_texels: int, n_images: int) -> bool:
-    """Whether step 2's weights come from pooled samples: Tree 3 (frames) on the
-    anisotropic grid with colour on the BRDFs, when the samples fit (MAX_SAMPLES);
-    otherwise SACLS on the per-texel matrix."""
-    return (use_frames and grid_kind == "anisotropic" and color_on == "brdf"
-            and n_texels * n_images <= MAX_SAMPLES)
+    """Whether step 2's weights come from pooled samples too: feeds_bases on the
+    anisotropic grid; otherwise SACLS on the per-texel matrix."""
+    return grid_kind == "anisotropic" and feeds_bases(grid_kind, color_on, use_frames,
+                                                      n_texels, n_images)
 
 
 def nearest_cells(grid, x: np.ndarray) -> np.ndarray:
@@ -95,20 +118,59 @@ def nearest_cells(grid, x: np.ndarray) -> np.ndarray:
     return idx
 
 
-def pool(raw, grid) -> Pooled:
+def splat(grid, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The 2^d cells around continuous cell coordinates x (S, d) with multilinear weights,
+    as the full rows are splatted (Section 4.4.1): (sample index, flat cell, weight), the
+    zero weights dropped; periodic axes wrapped, the others clamped (nearest_cells)."""
+    lo = np.floor(x)
+    frac = x - lo
+    S, d = x.shape
+    idx, cell, wt = [], [], []
+    for corner in range(2 ** d):
+        up = np.array([(corner >> a) & 1 for a in range(d)], bool)
+        w = np.prod(np.where(up, frac, 1.0 - frac), axis=1)
+        live = np.flatnonzero(w > 0)
+        idx.append(live)
+        cell.append(nearest_cells(grid, lo[live] + up))
+        wt.append(w[live])
+    return np.concatenate(idx), np.concatenate(cell), np.concatenate(wt)
+
+
+def _compact(cell: np.ndarray, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """np.unique(cell, return_inverse=True) for flat cells in [0, n_cells), by a lookup
+    table instead of a sort (11M splatted samples: 0.5 s against 6 s)."""
+    cells = np.flatnonzero(np.bincount(cell, minlength=n_cells))
+    lut = np.zeros(n_cells, np.int64)
+    lut[cells] = np.arange(len(cells))
+    return cells, lut[cell]
+
+
+def pool(raw, grid, splatted: bool = False) -> Pooled:
     """The samples of matrix.raw_samples on `grid`: those with both directions above
-    the texel's horizon and every channel's confidence > 0, confidence-weighted."""
+    the texel's horizon and every channel's confidence > 0, confidence-weighted; each at
+    its nearest cell, or (splatted) at the cells around it, its weight shared (splat).
+
+    Splatted, a sample between cells does not move to the nearest one: on sparse
+    captures in texel frames (synth --normals, 16x16, 50 training images) the nearest
+    cell's shift raised the 1D tree's held-out error 0.848 -> 0.923, the splat 0.853."""
     n_img, n, _ = raw.f.shape
     wi, wo = raw.wi.reshape(-1, 3), raw.wo.reshape(-1, 3)
     c = raw.c.reshape(-1, 3).min(axis=1)
     keep = np.nonzero((c > 0) & (wi[:, 2] > 0) & (wo[:, 2] > 0))[0]
     if len(keep) == 0:
         raise ISTError("no sample of any texel is above its horizon with confidence > 0")
-    cell = nearest_cells(grid, grid.coords(wi[keep], wo[keep]))
-    cells, ci = np.unique(cell, return_inverse=True)
+    x = grid.coords(wi[keep], wo[keep])
+    c = c[keep].astype(np.float64)
+    if splatted:
+        at, cell, share = splat(grid, x)
+        keep, c = keep[at], c[at] * share
+    else:
+        cell = nearest_cells(grid, x)
+    del x
+    cells, ci = _compact(cell, grid.n_cells)
     del cell
     v = raw.f.reshape(-1, 3)[keep]
-    w = np.sqrt(c[keep].astype(np.float64))           # least squares weights c (Section 4.4.1)
+    w = np.sqrt(c)                                    # least squares weights c (Section 4.4.1)
     ms = np.bincount(ci, weights=w ** 2 * (v.astype(np.float64) ** 2).mean(axis=1), minlength=len(cells))
     cw = np.bincount(ci, weights=w ** 2, minlength=len(cells))
     rms = np.sqrt(ms / np.maximum(cw, 1e-300))

@@ -157,3 +157,62 @@ def test_pooled_weights_separate_a_swirling_brushed_metal_capture(tmp_path):
     assert s_new >= 0.95 and s_new > s_old + 0.1
     cells, G, B, conf = stats
     assert G.shape == (len(cells), K, K) and B.shape == (len(cells), K, 3) and conf.shape == (K, len(cells))
+
+
+def test_the_bases_pool_every_texel_only_in_texel_frames_with_colour_on_the_brdfs():
+    """feeds_bases: Tree 3 with colour on the BRDFs, when the pooled samples fit; the
+    weights pool (applies) on the anisotropic grid only."""
+    big = pooled.MAX_SAMPLES // 8 + 1
+    assert pooled.feeds_bases("isotropic", "brdf", True, 100, 40)
+    assert not pooled.feeds_bases("isotropic", "brdf", False, 100, 40)      # one shared frame
+    assert not pooled.feeds_bases("isotropic", "weights", True, 100, 40)
+    assert not pooled.feeds_bases("isotropic", "brdf", True, big, 1)        # 8 cells a sample
+    assert pooled.feeds_bases("anisotropic", "brdf", True, big, 1)          # the nearest cell
+    assert pooled.applies("anisotropic", "brdf", True, 100, 40)
+    assert not pooled.applies("isotropic", "brdf", True, 100, 40)
+
+
+def test_a_splatted_sample_shares_its_weight_among_the_cells_around_it():
+    """pool(splatted=True): multilinear shares that sum to the sample's confidence, at
+    the cells whose centres surround it; a table that is linear in the cell coordinates
+    is recovered exactly by the per-cell least squares of the shares."""
+    from ist_addon.grid import IsoGrid
+    grid = IsoGrid(10, 6, 4)
+    rng = np.random.default_rng(1)
+    x = rng.uniform([0.5, 0.5, 0.0], [8.5, 4.5, 4.0], size=(500, 3))
+    at, cell, share = pooled.splat(grid, x)
+    assert np.allclose(np.bincount(at, weights=share, minlength=500), 1.0)
+    centres = np.stack(np.unravel_index(cell, grid.shape), 1)
+    near = np.abs(centres - x[at])
+    near[:, 2] = np.minimum(near[:, 2], 4 - near[:, 2])                      # phi_d wraps
+    assert np.all(near < 1.0)
+    # the multilinear interpolation of the corners' coordinates gives x back (theta axes)
+    back = np.stack([np.bincount(at, weights=share * centres[:, a], minlength=500) for a in (0, 1)], 1)
+    assert np.allclose(back, x[:, :2])
+
+
+def test_texel_frames_pool_every_texel_into_the_tabular_bases(tmp_path, monkeypatch):
+    """Held out every 6th of 120 images of an embossed synth capture (24 x 24, --normals):
+    the tabular bases from the full rows alone relight them at 0.89 (relative RMS), with
+    every texel's splatted samples at 0.75 (issue 15, section 2)."""
+    from ist_addon import decompose as D
+    from ist_addon.capture import load_capture
+    from ist_addon.geometry import texel_positions
+    from ist_addon.heldout import score, split
+    from ist_addon.relight import relight
+    from ist_addon.synth import make_capture
+    cap = load_capture(make_capture(tmp_path / "cap", preset="demo", size=(24, 24), n_images=120,
+                                    normals=True, seed=0))
+    train, held = split(cap, 6)
+    pos = texel_positions(cap).reshape(-1, 3)
+    opts = D.Options(terms=3, normals="on", pbr=False, levels="tabular").validate()
+
+    def heldout():
+        tree = D.decompose(train, opts)
+        return score(cap, held, {"t": lambda e: relight(tree, e.light, e.view, e.intensity,
+                                                        positions=pos)})["t"]["relative"]
+    new = heldout()
+    monkeypatch.setattr(pooled, "feeds_bases", lambda *a: False)
+    old = heldout()
+    print(f"\n[pooled bases] held-out tabular: full rows {old:.3f}, every texel {new:.3f}")
+    assert new < 0.9 * old
