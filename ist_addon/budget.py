@@ -43,8 +43,8 @@ COEFF = {
     "image": 40.0,
     "pooled": 160.0,      # per texel-image with pooled samples (pooled.py; an estimate:
                           # raw samples 48 B, the pooled ones 24 B, the steps' (S, K) arrays)
-    "pooled_splat": 900.0,  # the same splatted to 8 cells for the isotropic bases alone
-                            # (measured: 740 B on the DiLiGenT ball, 1.5M texel-images, K=1)
+    "pooled_splat": 200.0,  # the isotropic bases' splatted sums alone (pooled.splat_stats; measured
+                            # 200 B at 128x128 x 100 --normals on, 150 B on the DiLiGenT ball)
 }
 
 

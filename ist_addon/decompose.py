@@ -73,7 +73,7 @@ COST = {               # fixed,  texel-image, texel,  full row
     "errors_obs":      (0.02,   0.0,         0.0,    0.001),
     "pbr":             (1.5,    0.0,         2e-6,   0.0),     # per basis: its fit, lattice nodes (*)
     "pooled":          (0.0,    1e-5,        0.0,    0.0),     # per basis: pooled.py's weights (aniso4: 28 s)
-    "pool_rows":       (0.0,    7e-6,        0.0,    0.0),     # pooled samples for the bases alone (ball: 7 us)
+    "pool_rows":       (0.0,    3e-6,        0.0,    0.0),     # splatted samples for the bases alone (ball: 3 us)
 }
 ANISO_COST = {         # the 64x64 w_h grid (1.8M cells): the same, where it differs
     "fill":            (0.0,    0.0,         0.0,    0.55),
@@ -228,10 +228,8 @@ def pooled_bases(capture: Capture, grid: Grid, normals, tangents, fit: Factoriza
     raw = matrix.raw_samples(capture, grid, normals, tangents, runner=runner,
                              texels_per_block=block_texels)
     flat = raw.tex[:, 0].astype(np.int64) * capture.width + raw.tex[:, 1]
-    P = pooled.pool(raw, grid, splatted=True)
-    del raw
     rows = np.searchsorted(sub.texels[:, 0].astype(np.int64) * capture.width + sub.texels[:, 1], flat)
-    return pooled.cell_stats(P, fit.W[rows].astype(np.float64))
+    return pooled.splat_stats(raw, grid, fit.W[rows])
 
 
 def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Optional[np.ndarray],

@@ -118,56 +118,37 @@ def nearest_cells(grid, x: np.ndarray) -> np.ndarray:
     return idx
 
 
-def splat(grid, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def corners_of(grid, x: np.ndarray):
     """The 2^d cells around continuous cell coordinates x (S, d) with multilinear weights,
-    as the full rows are splatted (Section 4.4.1): (sample index, flat cell, weight), the
-    zero weights dropped; periodic axes wrapped, the others clamped (nearest_cells)."""
+    as the full rows are splatted (Section 4.4.1): one (flat cell (S,), share (S,)) per
+    corner, the shares of a sample summing to 1; periodic axes wrapped, the others
+    clamped (nearest_cells)."""
     lo = np.floor(x)
     frac = x - lo
-    S, d = x.shape
-    idx, cell, wt = [], [], []
-    for corner in range(2 ** d):
-        up = np.array([(corner >> a) & 1 for a in range(d)], bool)
-        w = np.prod(np.where(up, frac, 1.0 - frac), axis=1)
-        live = np.flatnonzero(w > 0)
-        idx.append(live)
-        cell.append(nearest_cells(grid, lo[live] + up))
-        wt.append(w[live])
-    return np.concatenate(idx), np.concatenate(cell), np.concatenate(wt)
+    for corner in range(2 ** x.shape[1]):
+        up = np.array([(corner >> a) & 1 for a in range(x.shape[1])], bool)
+        yield nearest_cells(grid, lo + up), np.prod(np.where(up, frac, 1.0 - frac), axis=1)
 
 
-def _compact(cell: np.ndarray, n_cells: int) -> tuple[np.ndarray, np.ndarray]:
-    """np.unique(cell, return_inverse=True) for flat cells in [0, n_cells), by a lookup
-    table instead of a sort (11M splatted samples: 0.5 s against 6 s)."""
-    cells = np.flatnonzero(np.bincount(cell, minlength=n_cells))
-    lut = np.zeros(n_cells, np.int64)
-    lut[cells] = np.arange(len(cells))
-    return cells, lut[cell]
-
-
-def pool(raw, grid, splatted: bool = False) -> Pooled:
-    """The samples of matrix.raw_samples on `grid`: those with both directions above
-    the texel's horizon and every channel's confidence > 0, confidence-weighted; each at
-    its nearest cell, or (splatted) at the cells around it, its weight shared (splat).
-
-    Splatted, a sample between cells does not move to the nearest one: on sparse
-    captures in texel frames (synth --normals, 16x16, 50 training images) the nearest
-    cell's shift raised the 1D tree's held-out error 0.848 -> 0.923, the splat 0.853."""
-    n_img, n, _ = raw.f.shape
+def _usable(raw):
+    """(flat indices of the usable raw samples, their wi, wo, min-channel confidence):
+    both directions above the texel's horizon and every channel's confidence > 0."""
     wi, wo = raw.wi.reshape(-1, 3), raw.wo.reshape(-1, 3)
     c = raw.c.reshape(-1, 3).min(axis=1)
     keep = np.nonzero((c > 0) & (wi[:, 2] > 0) & (wo[:, 2] > 0))[0]
     if len(keep) == 0:
         raise ISTError("no sample of any texel is above its horizon with confidence > 0")
-    x = grid.coords(wi[keep], wo[keep])
-    c = c[keep].astype(np.float64)
-    if splatted:
-        at, cell, share = splat(grid, x)
-        keep, c = keep[at], c[at] * share
-    else:
-        cell = nearest_cells(grid, x)
-    del x
-    cells, ci = _compact(cell, grid.n_cells)
+    return keep, wi[keep], wo[keep], c[keep].astype(np.float64)
+
+
+def pool(raw, grid) -> Pooled:
+    """The samples of matrix.raw_samples on `grid` (_usable), each at its nearest cell,
+    confidence-weighted."""
+    n_img, n, _ = raw.f.shape
+    keep, wi, wo, c = _usable(raw)
+    cell = nearest_cells(grid, grid.coords(wi, wo))
+    del wi, wo
+    cells, ci = np.unique(cell, return_inverse=True)
     del cell
     v = raw.f.reshape(-1, 3)[keep]
     w = np.sqrt(c)                                    # least squares weights c (Section 4.4.1)
@@ -178,6 +159,38 @@ def pool(raw, grid, splatted: bool = False) -> Pooled:
     return Pooled(t=(keep % n).astype(np.int32), ci=ci.astype(np.int32), cells=cells,
                   v=(v * scale[:, None]).astype(np.float32), scale=scale.astype(np.float32),
                   rms=np.where(rms > 0, rms, 1.0), n_texels=n)
+
+
+def splat_stats(raw, grid, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """cell_stats of the raw samples (_usable) splatted to the cells around them
+    (corners_of), each corner's share times the sample's confidence c, W (n_texels, K)
+    fixed: the same four arrays. Sums on the whole grid, corner by corner, so no copy
+    of the samples per corner is held.
+
+    A sample between cells does not move to the nearest one: on a sparse capture in
+    texel frames (synth --normals, 16x16, 50 training images) the nearest cell raised
+    the 1D tree's held-out relative RMS 0.848 -> 0.923, the splat to 0.853."""
+    n_img, n, _ = raw.f.shape
+    keep, wi, wo, c = _usable(raw)
+    x = grid.coords(wi, wo)
+    del wi, wo
+    Wt = W[keep % n].astype(np.float64)                      # (S, K)
+    v = raw.f.reshape(-1, 3)[keep].astype(np.float64)
+    K, m = Wt.shape[1], grid.n_cells
+    G, B, cnt = np.zeros((m, K, K)), np.zeros((m, K, 3)), np.zeros((K, m))
+    for cell, share in corners_of(grid, x):
+        cs = c * share
+        for p in range(K):
+            cw = cs * Wt[:, p]
+            cnt[p] += np.bincount(cell, weights=cw, minlength=m)
+            for q in range(p, K):
+                G[:, p, q] += np.bincount(cell, weights=cw * Wt[:, q], minlength=m)
+            for ch in range(3):
+                B[:, p, ch] += np.bincount(cell, weights=cw * v[:, ch], minlength=m)
+    iu = np.triu_indices(K, 1)
+    G[:, iu[1], iu[0]] = G[:, iu[0], iu[1]]
+    cells = np.flatnonzero(cnt.sum(axis=0) > 0)
+    return cells, G[cells], B[cells], np.minimum(cnt[:, cells] / POOL_FULL, 1.0)
 
 
 def _sums(X, Y, rows, n, out=None):

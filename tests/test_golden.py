@@ -78,7 +78,7 @@ CASES = {
     "plain": ([], ["--terms", "3"],
               "9298f6c6ffa809178ebee7f2f5ed020d83a44e6737a6367f73d5265193fa0048"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "3c86f2c22a8a982ec316ef046017a14228c0baf10e1a4eace84057d4e1449535"),
+                "ec52789275e86704367d8c47241b1ba2912394a1785c1652f20c1ae7e0b2f86d"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "29667e2823b539ea3d99ee0a3b040f3af7a212125728ba11d83c57080f6103ab"),
 }

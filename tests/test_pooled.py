@@ -173,22 +173,46 @@ def test_the_bases_pool_every_texel_only_in_texel_frames_with_colour_on_the_brdf
 
 
 def test_a_splatted_sample_shares_its_weight_among_the_cells_around_it():
-    """pool(splatted=True): multilinear shares that sum to the sample's confidence, at
-    the cells whose centres surround it; a table that is linear in the cell coordinates
-    is recovered exactly by the per-cell least squares of the shares."""
+    """corners_of: multilinear shares that sum to 1, at the cells whose centres surround
+    the sample; the shares interpolate the corners' coordinates back to the sample's."""
     from ist_addon.grid import IsoGrid
     grid = IsoGrid(10, 6, 4)
-    rng = np.random.default_rng(1)
-    x = rng.uniform([0.5, 0.5, 0.0], [8.5, 4.5, 4.0], size=(500, 3))
-    at, cell, share = pooled.splat(grid, x)
-    assert np.allclose(np.bincount(at, weights=share, minlength=500), 1.0)
-    centres = np.stack(np.unravel_index(cell, grid.shape), 1)
-    near = np.abs(centres - x[at])
-    near[:, 2] = np.minimum(near[:, 2], 4 - near[:, 2])                      # phi_d wraps
-    assert np.all(near < 1.0)
-    # the multilinear interpolation of the corners' coordinates gives x back (theta axes)
-    back = np.stack([np.bincount(at, weights=share * centres[:, a], minlength=500) for a in (0, 1)], 1)
+    x = np.random.default_rng(1).uniform([0.5, 0.5, 0.0], [8.5, 4.5, 4.0], size=(500, 3))
+    parts = list(pooled.corners_of(grid, x))
+    assert len(parts) == 8
+    assert np.allclose(sum(share for _, share in parts), 1.0)
+    back = np.zeros((500, 2))
+    for cell, share in parts:
+        centre = np.stack(np.unravel_index(cell, grid.shape), 1)
+        gap = np.abs(centre - x)
+        gap[:, 2] = np.minimum(gap[:, 2], 4 - gap[:, 2])                       # phi_d wraps
+        assert np.all(gap[share > 0] < 1.0)
+        back += share[:, None] * centre[:, :2]
     assert np.allclose(back, x[:, :2])
+
+
+def test_splat_stats_are_the_normal_equations_of_the_splatted_samples():
+    """splat_stats against the pooled normal equations written out sample by sample."""
+    from ist_addon.grid import IsoGrid
+    grid = IsoGrid(8, 5, 4)
+    rng = np.random.default_rng(2)
+    n_img, n = 30, 6
+    wi = _unit(rng.normal(size=(n_img, n, 3)) * [1, 1, 0.3] + [0, 0, 1]).astype(np.float32)
+    wo = _unit(rng.normal(size=(n_img, n, 3)) * [1, 1, 0.3] + [0, 0, 1]).astype(np.float32)
+    raw = SimpleNamespace(wi=wi, wo=wo, f=rng.random((n_img, n, 3)).astype(np.float32),
+                          c=rng.uniform(0.2, 1, (n_img, n, 3)).astype(np.float32))
+    W = rng.random((n, 2))
+    cells, G, B, conf = pooled.splat_stats(raw, grid, W)
+    Gd, Bd = np.zeros((grid.n_cells, 2, 2)), np.zeros((grid.n_cells, 2, 3))
+    x = grid.coords(wi.reshape(-1, 3), wo.reshape(-1, 3))
+    for cell, share in pooled.corners_of(grid, x):
+        for s_, (cl, sh) in enumerate(zip(cell, share)):
+            w = float(raw.c.reshape(-1, 3)[s_].min()) * sh
+            Wk = W[s_ % n]
+            Gd[cl] += w * np.outer(Wk, Wk)
+            Bd[cl] += w * np.outer(Wk, raw.f.reshape(-1, 3)[s_])
+    assert np.allclose(G, Gd[cells]) and np.allclose(B, Bd[cells])
+    assert set(np.flatnonzero(Gd[:, 0, 0] > 0)) == set(cells) and conf.shape == (2, len(cells))
 
 
 def test_texel_frames_pool_every_texel_into_the_tabular_bases(tmp_path, monkeypatch):
