@@ -43,8 +43,8 @@ COEFF = {
     "image": 40.0,
     "pooled": 160.0,      # per texel-image with pooled samples (pooled.py; an estimate:
                           # raw samples 48 B, the pooled ones 24 B, the steps' (S, K) arrays)
-    "pooled_splat": 200.0,  # the isotropic bases' splatted sums alone (pooled.splat_stats; measured
-                            # 200 B at 128x128 x 100 --normals on, 150 B on the DiLiGenT ball)
+    "pooled_splat": 200.0,  # the isotropic bases' splatted sums alone (pooled.splat_stats;
+                            # measured 150 B on the DiLiGenT ball, 200 B at 128x128 x 100)
 }
 
 
@@ -173,7 +173,7 @@ def decompose_bytes(capture, opts, use_frames, n_rows):
         from .alternate import frames_bytes
         need += frames_bytes(capture)
         from . import pooled
-        if pooled.feeds_bases(opts.grid, opts.color_on, use_frames, t, n_img):
+        if pooled.feeds_bases(opts.grid, opts.color_on, use_frames, capture.planar, t, n_img):
             need += t * n_img * COEFF["pooled" if pooled.corners(opts.grid) == 1 else "pooled_splat"]
     return int(need)
 

@@ -108,7 +108,7 @@ def stage_costs(capture: Capture, opts: Options, use_frames: bool, n_rows: int) 
         cost["pbr"] = 0.0
     if pooled.applies(opts.grid, opts.color_on, use_frames, t, capture.n_images):
         cost["weights"] += cost["pooled"]
-    elif pooled.feeds_bases(opts.grid, opts.color_on, use_frames, t, capture.n_images):
+    elif pooled.feeds_bases(opts.grid, opts.color_on, use_frames, capture.planar, t, capture.n_images):
         cost["basis"] += cost["pool_rows"]
     if use_frames or not (capture.all_distant and capture.planar):      # grid mode
         cost["matrix"] = cost["read_frames" if use_frames else "read"] + cost["fill"]
@@ -271,7 +271,7 @@ def factor(capture: Capture, opts: Options, grid: Grid, n_rows: int, normals: Op
     index = {rc: i for i, rc in enumerate(map(tuple, sub.texels.tolist()))}
     rows_B = np.array([index[rc] for rc in map(tuple, full.texels.tolist())])
     W_B = fit.W[rows_B] if opts.color_on == "brdf" else fit.W.reshape(-1, 3, K)[rows_B].reshape(-1, K)
-    if stats is None and pooled.feeds_bases(grid.kind, opts.color_on, use_frames,
+    if stats is None and pooled.feeds_bases(grid.kind, opts.color_on, use_frames, capture.planar,
                                             int(np.count_nonzero(capture.mask)), capture.n_images):
         stats = pooled_bases(capture, grid, normals, tangents, fit, sub, progress, runner, block_texels)
     progress("basis", 0.0, "resampling the full rows onto the grid")

@@ -34,15 +34,14 @@ The pooled samples also feed step 3: their normal equations (cell_stats) are add
 the full rows' in levels.tabular_bases, and a basis's cells with few samples are
 push-pulled from their neighbours rather than taken from the few full rows'
 extrapolation (held-out relative RMS of the tabular level on aniso4 0.844 -> 0.797,
-median image 0.507 -> 0.245).  On the isotropic grid in texel frames they feed step 3
-alone (feeds_bases; the weights stay SACLS's), splatted to the cells around each sample
-as the full rows are: on a sphere the ~100 full rows hold a highlight a few degrees
-wide in a few dozen samples, every texel in thousands. DiLiGenT ball, 80 of 96 lights,
-the 16 others relit (`heldout --every 6`): held-out relative RMS of the 1D tree
-0.106 -> 0.093, of the tabular level 0.121 -> 0.084; with the true normals in place of
-the Ward fit's, 1D 0.095 -> 0.065, its brightest 2% 0.32 -> 0.18 (the peak at
-theta_h < 4 deg had been 25-38% low). synth --normals, 48 x 48, 240 images, 1% noise,
---terms 3, every 6th held out: 1D 0.274 -> 0.251.
+median image 0.507 -> 0.245).  On the isotropic grid, for a curved sample, they feed
+step 3 alone (feeds_bases; the weights stay SACLS's), splatted to the cells around each
+sample as the full rows are (splat_stats): on a sphere the ~100 full rows hold a
+highlight a few degrees wide in a few dozen samples, every texel in thousands.
+DiLiGenT ball, 80 of 96 lights, the 16 others relit (`heldout --every 6`): held-out
+relative RMS of the 1D tree 0.106 -> 0.093, of the tabular level 0.121 -> 0.084; with
+the true normals in place of the Ward fit's, 1D 0.095 -> 0.065, its brightest 2%
+0.32 -> 0.18 (the peak at theta_h < 4 deg had been 25-38% low).
 """
 
 from dataclasses import dataclass
@@ -91,21 +90,31 @@ def corners(grid_kind: str) -> int:
     return 1 if grid_kind == "anisotropic" else 8
 
 
-def feeds_bases(grid_kind: str, color_on: str, use_frames: bool, n_texels: int,
-                n_images: int) -> bool:
-    """Whether step 3's tabular bases take every texel's pooled samples (cell_stats):
-    Tree 3 (per-texel frames) with colour on the BRDFs, when the pooled samples fit
-    (MAX_SAMPLES). In one shared frame every texel sees the same cells, so the full rows
-    already cover them; in per-texel frames each texel's samples sit at its own."""
+def fits(grid_kind: str, color_on: str, use_frames: bool, n_texels: int, n_images: int) -> bool:
+    """Tree 3 (per-texel frames) with colour on the BRDFs, and the pooled samples fit
+    (MAX_SAMPLES, corners)."""
     return (use_frames and color_on == "brdf"
             and n_texels * n_images * corners(grid_kind) <= MAX_SAMPLES)
 
 
+def feeds_bases(grid_kind: str, color_on: str, use_frames: bool, planar: bool, n_texels: int,
+                n_images: int) -> bool:
+    """Whether step 3's tabular bases take every texel's pooled samples: with pooled
+    weights (applies), or on the isotropic grid for a curved sample (not planar:
+    splat_stats). On a flat sample the texel frames stay near the sample's, so the full
+    rows already see every texel's cells; measured on the virtual gantry's aniso4 (48 x 48,
+    288 shots, --terms 4 --normals on, isotropic grid, every 6th held out) the pooled
+    bases moved the overall held-out figure 0.876 -> 0.769 but the median image
+    0.416 -> 0.649 and the worst 3.0 -> 10.4. On a sphere the texels spread over the grid."""
+    if grid_kind == "anisotropic":
+        return applies(grid_kind, color_on, use_frames, n_texels, n_images)
+    return not planar and fits(grid_kind, color_on, use_frames, n_texels, n_images)
+
+
 def applies(grid_kind: str, color_on: str, use_frames: bool, n_texels: int, n_images: int) -> bool:
-    """Whether step 2's weights come from pooled samples too: feeds_bases on the
-    anisotropic grid; otherwise SACLS on the per-texel matrix."""
-    return grid_kind == "anisotropic" and feeds_bases(grid_kind, color_on, use_frames,
-                                                      n_texels, n_images)
+    """Whether step 2's weights come from pooled samples too: Tree 3 on the anisotropic
+    grid (fits); otherwise SACLS on the per-texel matrix."""
+    return grid_kind == "anisotropic" and fits(grid_kind, color_on, use_frames, n_texels, n_images)
 
 
 def nearest_cells(grid, x: np.ndarray) -> np.ndarray:

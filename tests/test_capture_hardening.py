@@ -440,11 +440,7 @@ def test_available_memory_is_known_on_linux():
 
 def test_estimate_is_close_to_measured_peaks():
     """The calibration (budget.COEFF: ru_maxrss of decompose --terms 3 on synthetic
-    captures, 2-core Linux): the estimate is above each measured peak and below 1.5x it.
-    The peaks were measured as the coefficients were set; 128 x 128 x 100 --normals on was
-    measured again with the pooled isotropic bases (pooled.splat_stats: 474 -> 789 MiB
-    with the same code otherwise). Measured again on 2026-12-25, the other isotropic
-    entries were 0-35% lower than recorded, where the estimate only errs on the safe side."""
+    captures, 2-core Linux): the estimate is above each measured peak and below 1.5x it."""
     class Cap:
         def __init__(self, side, n, distant=True):
             self.width = self.height = side
@@ -454,7 +450,7 @@ def test_estimate_is_close_to_measured_peaks():
     measured = {   # (side, images, distant, normals, grid): MiB
         (128, 100, True, "off", "isotropic"): 818, (256, 100, True, "off", "isotropic"): 903,
         (192, 300, True, "off", "isotropic"): 965, (96, 80, False, "off", "isotropic"): 652,
-        (64, 60, True, "on", "isotropic"): 677, (128, 100, True, "on", "isotropic"): 789,
+        (64, 60, True, "on", "isotropic"): 677, (128, 100, True, "on", "isotropic"): 733,
         (64, 60, True, "off", "anisotropic"): 3184}
     for (side, n, distant, normals, grid), mib in measured.items():
         opts = Options(normals=normals, grid=grid).validate()

@@ -181,3 +181,23 @@ def test_energy_per_colour_channel():
     assert rel(H.ravel(), ref) < 1e-6
     cons = energy_constraint(dw).checked(k, m)
     assert cons.violation(H) <= 1e-9 and cons.violation(H * 1.01) > 0
+
+
+def test_a_cone_set_projects_exactly_where_the_dense_qp_gives_up():
+    """An H0 spanning 11 orders of magnitude (a 2D fit's f at 2e11 beside entries of 2, from
+    a theta_h row with almost no data, seen on the aniso4 capture): solve_qp's least-distance
+    problem calls the value + monotone set infeasible; project() then takes the exact
+    cone projection (constant: clipped mean; monotone: isotonic regression, clipped)."""
+    from scipy.optimize import isotonic_regression
+    m = 100
+    H0 = np.vstack([np.linspace(2.5, 2.0, m), np.linspace(3.0, -0.5, m)])
+    H0[1, 96] = 2e11
+    cons = brdf_constraints(2, m, 0, (1,))
+    A, l, u = cons.general_rows(2, m)
+    with pytest.raises(ISTError, match="infeasible"):
+        solve_qp(np.eye(2 * m), H0.ravel(), A, l, u, np.zeros(2 * m), np.full(2 * m, np.inf))
+    H = cons.project(H0)
+    assert cons.violation(H) == 0.0
+    assert np.allclose(H[0], H0[0].mean())
+    assert np.allclose(H[1], np.maximum(isotonic_regression(H0[1], increasing=False).x, 0))
+    assert H[1, -1] == 0.0 and np.all(np.diff(H[1]) <= 0)

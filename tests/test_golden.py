@@ -52,9 +52,6 @@ Re-recorded for issue 15 (all cases, pinned kernels): the 2D maps' and 1D curves
 determined entries are push-pulled from their neighbours (levels.fill_weak), which moves
 g_d cells and theta_d rows with little weight (plain 5ebacf8c..., normals 3bbcd074...,
 auto2d ba257ebd... before).
-
-Re-recorded for issue 15 (normals only): in texel frames the tabular bases take every
-texel's splatted samples beside the full rows' (pooled.feeds_bases; 7919b4e5... before).
 """
 
 import os
@@ -78,7 +75,7 @@ CASES = {
     "plain": ([], ["--terms", "3"],
               "9298f6c6ffa809178ebee7f2f5ed020d83a44e6737a6367f73d5265193fa0048"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "ec52789275e86704367d8c47241b1ba2912394a1785c1652f20c1ae7e0b2f86d"),
+                "7919b4e5241aa09ebd3cbade596d0814fd81a25111d315a462f8bcb37ad596a7"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "29667e2823b539ea3d99ee0a3b040f3af7a212125728ba11d83c57080f6103ab"),
 }

@@ -7,12 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.io
 
-from capture_fixtures import write_oiio
+from capture_fixtures import write_diligent_sphere as _sphere_folder
 from ist_addon.capture import load_capture
 from ist_addon.normals import gather_samples
-from ist_addon.normals import ward as W
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = Path("/work/shared/data/diligent-ball")
@@ -24,49 +22,6 @@ def _tool():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
-
-
-def _sphere_folder(folder, H=36, Wd=44, M=48, seed=0):
-    """A DiLiGenT-layout folder: a Ward + Lambert sphere, 16-bit PNGs with a saturated
-    highlight, per-image RGB intensities, mask.png, Normal_gt.mat and a perturbed
-    'published' Normal_L2."""
-    rng = np.random.default_rng(seed)
-    folder.mkdir(parents=True)
-    r, c = np.mgrid[0:H, 0:Wd]
-    R = 0.45 * H
-    x, y = (c + 0.5 - Wd / 2) / R, (H / 2 - r - 0.5) / R        # y up, row 0 at the top
-    inside = x * x + y * y < 0.92
-    n = np.zeros((H, Wd, 3))
-    n[..., 0], n[..., 1] = np.where(inside, x, 0), np.where(inside, y, 0)
-    n[..., 2] = np.where(inside, np.sqrt(np.clip(1 - x * x - y * y, 0, 1)), 0)
-    th = np.radians(rng.uniform(5, 45, M))
-    ph = rng.uniform(0, 2 * np.pi, M)
-    L = np.column_stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
-    E = rng.uniform(0.6, 1.4, (M, 3))
-    idx = np.nonzero(inside.reshape(-1))[0]
-    B = W.frames_from(n.reshape(-1, 3)[idx])
-    wi_l = W.local(B, L)
-    wo_l = W.local(B, np.tile([0.0, 0.0, 1.0], (M, 1)))
-    f = W.ward_brdf(wi_l, wo_l, np.array([0.6, 0.5, 0.4]), np.array([0.3, 0.3, 0.3]), 0.12, 0.12)
-    rad = f * np.maximum(wi_l[..., 2], 0)[..., None]           # (N, M, 3) = pixel / E
-    scale = 1.6
-    names = []
-    for j in range(M):
-        img = np.zeros((H * Wd, 3))
-        img[idx] = rad[:, j] * E[j] / scale
-        code = np.clip(np.round(img * 65535), 0, 65535).astype(np.uint16)
-        names.append(f"{j + 1:03d}.png")
-        write_oiio(folder / names[-1], code.reshape(H, Wd, 3))
-    (folder / "filenames.txt").write_text("\n".join(names) + "\n")
-    np.savetxt(folder / "light_directions.txt", L, fmt="%.6f")
-    np.savetxt(folder / "light_intensities.txt", E / scale, fmt="%.8f")
-    write_oiio(folder / "mask.png", (inside * 255).astype(np.uint8))
-    scipy.io.savemat(folder / "Normal_gt.mat", {"Normal_gt": n})
-    tilt = np.radians(2.0)             # a known error: 2 degrees about x
-    Rx = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
-    l2 = n @ Rx.T
-    scipy.io.savemat(folder / "baseline_lambertian_Normal_l2.mat", {"Normal_L2": l2})
-    return n, rad, idx, l2
 
 
 def test_check_on_a_diligent_layout_sphere(tmp_path, capsys):

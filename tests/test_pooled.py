@@ -159,15 +159,18 @@ def test_pooled_weights_separate_a_swirling_brushed_metal_capture(tmp_path):
     assert G.shape == (len(cells), K, K) and B.shape == (len(cells), K, 3) and conf.shape == (K, len(cells))
 
 
-def test_the_bases_pool_every_texel_only_in_texel_frames_with_colour_on_the_brdfs():
-    """feeds_bases: Tree 3 with colour on the BRDFs, when the pooled samples fit; the
-    weights pool (applies) on the anisotropic grid only."""
+def test_the_bases_pool_every_texel_for_curved_samples_with_colour_on_the_brdfs():
+    """feeds_bases: Tree 3 with colour on the BRDFs, when the pooled samples fit; on the
+    isotropic grid for a curved sample only; the weights pool (applies) on the
+    anisotropic grid only."""
     big = pooled.MAX_SAMPLES // 8 + 1
-    assert pooled.feeds_bases("isotropic", "brdf", True, 100, 40)
-    assert not pooled.feeds_bases("isotropic", "brdf", False, 100, 40)      # one shared frame
-    assert not pooled.feeds_bases("isotropic", "weights", True, 100, 40)
-    assert not pooled.feeds_bases("isotropic", "brdf", True, big, 1)        # 8 cells a sample
-    assert pooled.feeds_bases("anisotropic", "brdf", True, big, 1)          # the nearest cell
+    iso = ("isotropic", "brdf")
+    assert pooled.feeds_bases(*iso, True, False, 100, 40)
+    assert not pooled.feeds_bases(*iso, True, True, 100, 40)              # flat: the full rows
+    assert not pooled.feeds_bases(*iso, False, False, 100, 40)            # no texel frames
+    assert not pooled.feeds_bases("isotropic", "weights", True, False, 100, 40)
+    assert not pooled.feeds_bases(*iso, True, False, big, 1)              # 8 cells a sample
+    assert pooled.feeds_bases("anisotropic", "brdf", True, True, big, 1)  # the nearest cell
     assert pooled.applies("anisotropic", "brdf", True, 100, 40)
     assert not pooled.applies("isotropic", "brdf", True, 100, 40)
 
@@ -215,21 +218,23 @@ def test_splat_stats_are_the_normal_equations_of_the_splatted_samples():
     assert set(np.flatnonzero(Gd[:, 0, 0] > 0)) == set(cells) and conf.shape == (2, len(cells))
 
 
-def test_texel_frames_pool_every_texel_into_the_tabular_bases(tmp_path, monkeypatch):
-    """Held out every 6th of 120 images of an embossed synth capture (24 x 24, --normals):
-    the tabular bases from the full rows alone relight them at 0.89 (relative RMS), with
-    every texel's splatted samples at 0.75 (issue 15, section 2)."""
+def test_a_sphere_pools_every_texel_into_the_tabular_bases(tmp_path, monkeypatch):
+    """A Ward sphere in the DiLiGenT layout (36 x 44, 96 lights, alpha 0.12), every 6th
+    image held out, K = 1: the tabular basis from the ~100 full rows alone relights them
+    at 0.41 (relative RMS), from every texel's splatted samples at 0.13 (issue 15,
+    section 2; the DiLiGenT ball: 0.121 -> 0.084)."""
+    from capture_fixtures import write_diligent_sphere
     from ist_addon import decompose as D
     from ist_addon.capture import load_capture
     from ist_addon.geometry import texel_positions
     from ist_addon.heldout import score, split
     from ist_addon.relight import relight
-    from ist_addon.synth import make_capture
-    cap = load_capture(make_capture(tmp_path / "cap", preset="demo", size=(24, 24), n_images=120,
-                                    normals=True, seed=0))
+    write_diligent_sphere(tmp_path / "ball", M=96)
+    cap = load_capture(tmp_path / "ball")
+    assert not cap.planar
     train, held = split(cap, 6)
     pos = texel_positions(cap).reshape(-1, 3)
-    opts = D.Options(terms=3, normals="on", pbr=False, levels="tabular").validate()
+    opts = D.Options(terms=1, pbr=False, levels="tabular").validate()
 
     def heldout():
         tree = D.decompose(train, opts)
@@ -239,4 +244,4 @@ def test_texel_frames_pool_every_texel_into_the_tabular_bases(tmp_path, monkeypa
     monkeypatch.setattr(pooled, "feeds_bases", lambda *a: False)
     old = heldout()
     print(f"\n[pooled bases] held-out tabular: full rows {old:.3f}, every texel {new:.3f}")
-    assert new < 0.9 * old
+    assert new < 0.5 * old

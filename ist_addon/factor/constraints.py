@@ -127,9 +127,35 @@ class HConstraints:
                 H = H / np.maximum(e, 1.0)[:, None]
             return H
         A, l, u = self.general_rows(k, m)
-        x = solve_qp(np.eye(k * m), H.ravel(), A, l, u,
-                     np.broadcast_to(self.lower, (k, m)).ravel(), np.broadcast_to(self.upper, (k, m)).ravel())
+        try:
+            x = solve_qp(np.eye(k * m), H.ravel(), A, l, u,
+                         np.broadcast_to(self.lower, (k, m)).ravel(), np.broadcast_to(self.upper, (k, m)).ravel())
+        except ISTError:
+            if not self._cone_only():
+                raise
+            return self.cone_project(H0)
         return np.clip(x.reshape(k, m), self.lower, self.upper)
+
+    def _cone_only(self):
+        """Whether the set is the cone alone: cone terms, H >= 0 and no other bound."""
+        return (self.cone is not None and self.dw is None and np.ndim(self.lower) == 0
+                and float(self.lower) == 0.0 and np.ndim(self.upper) == 0 and np.isinf(self.upper))
+
+    def cone_project(self, H):
+        """The nearest point of the cone set, term by term and exact: a constant term its
+        clipped mean, a monotone one its non-increasing isotonic regression (scipy's
+        pool-adjacent-violators) clipped at 0, a free one clipped at 0. solve_qp's dense
+        least-distance problem can call a feasible set infeasible when H0 spans many
+        orders of magnitude (a 2D fit's H at 2e11 beside entries of 2, from a theta_h
+        row with almost no data)."""
+        from scipy.optimize import isotonic_regression
+        out = np.maximum(np.asarray(H, dtype=np.float64), 0.0)
+        for t, kind in enumerate(self.cone):
+            if kind == "constant":
+                out[t] = max(float(np.mean(H[t])), 0.0)
+            elif kind == "monotone":
+                out[t] = np.maximum(isotonic_regression(H[t], increasing=False).x, 0.0)
+        return out
 
 
 def energy_constraint(dw: ArrayLike) -> HConstraints:
