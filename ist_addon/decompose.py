@@ -223,7 +223,7 @@ def pooled_bases(capture: Capture, grid: Grid, normals, tangents, fit: Factoriza
                  sub: ReflectanceMatrix, progress: Progress, runner: Optional[Any],
                  block_texels: int) -> tuple:
     """Every texel's samples in its frame, W fixed at SACLS's: the normal equations that
-    step 3 adds to the full rows' (pooled.cell_stats; pooled.py's module doc)."""
+    step 3 adds to the full rows' (pooled.splat_stats; pooled.py's module doc)."""
     progress("basis", 0.0, "reading every texel's samples in its frame")
     raw = matrix.raw_samples(capture, grid, normals, tangents, runner=runner,
                              texels_per_block=block_texels)

@@ -177,8 +177,9 @@ def splat_stats(raw, grid, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     of the samples per corner is held.
 
     A sample between cells does not move to the nearest one: on a sparse capture in
-    texel frames (synth --normals, 16x16, 50 training images) the nearest cell raised
-    the 1D tree's held-out relative RMS 0.848 -> 0.923, the splat to 0.853."""
+    texel frames (synth --normals, 16x16, 50 training images; measured while flat samples
+    pooled too) the nearest cell raised the 1D tree's held-out relative RMS
+    0.848 -> 0.923, the splat to 0.853."""
     n_img, n, _ = raw.f.shape
     keep, wi, wo, c = _usable(raw)
     x = grid.coords(wi, wo)
