@@ -189,16 +189,11 @@ def splat_stats(raw, grid, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     K, m = Wt.shape[1], grid.n_cells
     G, B, cnt = np.zeros((m, K, K)), np.zeros((m, K, 3)), np.zeros((K, m))
     for cell, share in corners_of(grid, x):
-        cs = c * share
-        for p in range(K):
-            cw = cs * Wt[:, p]
-            cnt[p] += np.bincount(cell, weights=cw, minlength=m)
-            for q in range(p, K):
-                G[:, p, q] += np.bincount(cell, weights=cw * Wt[:, q], minlength=m)
-            for ch in range(3):
-                B[:, p, ch] += np.bincount(cell, weights=cw * v[:, ch], minlength=m)
-    iu = np.triu_indices(K, 1)
-    G[:, iu[1], iu[0]] = G[:, iu[0], iu[1]]
+        r = np.sqrt(c * share)[:, None]              # sqrt of the corner's weight c * share
+        Ws = Wt * r
+        _sums(Ws, Ws, cell, m, out=G)
+        _sums(Ws, v * r, cell, m, out=B)
+        cnt += _sums(Wt * r * r, np.ones((len(cell), 1)), cell, m)[:, :, 0].T
     cells = np.flatnonzero(cnt.sum(axis=0) > 0)
     return cells, G[cells], B[cells], np.minimum(cnt[:, cells] / POOL_FULL, 1.0)
 
