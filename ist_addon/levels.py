@@ -8,6 +8,8 @@ tabular   rho_t on the grid from the full rows, W fixed: one energy-constrained
 1d        g_l ~ s_l0(theta_d, lambda) + s_l1(theta_d, lambda) r_l(phi_d): two
           terms per g_l, s_l0 and s_l1 free or tied to one curve by the
           phi_d fade at theta_d = 0, chosen by cross-validation  curves_d
+          then f_1 and the theta_d curves of both terms refitted together
+          on the table, the phi_d curves kept                   backfit.backfit
 
 At both levels an entry that the data barely determine (a g_d cell whose observations all
 lie where f_1 is small, a theta_d row of a curve with little weight) is not left to the
@@ -20,6 +22,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 from scipy.optimize import least_squares
 
+from .backfit import Curves, backfit
 from .evaluate import rgb_to_hsv
 from .factor import acls, factor_brdf, nnqp
 from .factor.energy import energy_h_step
@@ -37,7 +40,8 @@ from .tree import Basis, Leaf, Term
 # The weight that makes a factor entry fully trusted by fill_weak, over the median weight of
 # the entries with any: a g_d cell, one cell's worth of data at the peak of f_1 (1); a 1D
 # curve's theta_d row, a tenth of a typical row (0.1). On a 50-image capture, 1D held-out
-# relative RMS 0.229 at 0.1, 0.315 at 0.3, 0.360 at 1 (tests/test_heldout.py's capture).
+# relative RMS 0.229 at 0.1, 0.315 at 0.3, 0.360 at 1 (tests/test_heldout.py's capture, before
+# backfit.py; 0.282 at 0.1 with it).
 FILL_FULL_2D, FILL_FULL_1D = 1.0, 0.1
 
 ENERGY_FIT = dict(tol=1e-4, max_iter=30)  # dual of the energy H-step; exact feasibility is kept
@@ -187,15 +191,23 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
     bf.g[:] = fill_g(Rho, Cw, bf.f, bf.g, (n_d, n_p))
     step(0.5, "2D terms fitted")
     terms2, terms1 = [], []
-    C4 = Cw.reshape(n_h, n_d, n_p, 3)
-    for l, kind in ((0, "diffuse"), (1, "specular")):
-        g = bf.g[l].reshape(n_d, n_p, 3)
+    C2 = Cw.reshape(n_h, n_d, n_p, 3) ** 2
+    curves = []
+    for l in (0, 1):
         # How well the data determine each g cell: its weight in the 2D least squares.
         f2 = bf.f[l] ** 2
-        gc = np.sqrt(np.einsum("h,hdpc->dpc", f2, C4 ** 2) / max(f2.sum(), 1e-300))
+        gc = np.sqrt(np.einsum("h,hdpc->dpc", f2, C2) / max(f2.sum(), 1e-300))
+        curves.append(curves_d(bf.g[l].reshape(n_d, n_p, 3), gc, td, opts.seed))
+    step(0.75, "1D curves split")
+    # All 1D factors refitted together on the table (backfit.py), then weak rows filled.
+    f1, curves, _ = backfit(Rho.reshape(C2.shape), C2, bf.f[1], curves, td)
+    curves = [fill_curves(c, np.einsum("h,hdpc->dpc", f * f, C2)) for f, c in zip((np.ones(n_h), f1), curves)]
+    for l, kind in ((0, "diffuse"), (1, "specular")):
+        g = bf.g[l].reshape(n_d, n_p, 3)
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
         terms2.append(Term(half + [Leaf(("theta_d", "phi_d"), (td, pd), g, role="g_d")], kind))
-        s0, s, r = curves_d(g, gc, td, opts.seed)
+        half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), f1[:, None], role="s_theta_h")]
+        s0, s, r = curves[l][:3]
         space = "linear"
         if opts.curves == "hsv":
             s0, s, space = rgb_to_hsv(s0), rgb_to_hsv(s), "hsv"
@@ -203,7 +215,7 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
                            kind))
         terms1.append(Term(half + [Leaf(("theta_d",), (td,), s, space=space, role="s_theta_d"),
                                    Leaf(("phi_d",), (pd,), r[:, None], role="r_phi_d")], kind))
-        step(0.75 + 0.25 * l, f"{kind} 1D curves fitted")
+    step(1.0, "1D curves fitted")
     return terms2, terms1, bf
 
 
@@ -396,8 +408,9 @@ def fade_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed,
 CURVE_FOLDS = 3   # cross-validation folds of the choice between fade_d and split_d
 
 
-def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple:
-    """The 1D curves of one g_d map, s_0(theta_d) + s_1(theta_d) r(phi_d): split_d's free
+def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> Curves:
+    """The 1D curves of one g_d map, s_0(theta_d) + s_1(theta_d) r(phi_d) as Curves(s_0,
+    s_1, r, faded), weak rows filled (fill_curves): split_d's free
     s_0 and s_1, or fade_d's, tied to one s, whichever predicts g better on the
     (theta_d, phi_d) cells it was not fitted to (CURVE_FOLDS-fold cross-validation, seeded,
     weighted by gc^2 as both fits are). The free split follows g closely where many cells
@@ -416,14 +429,20 @@ def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> tuple
             s0, s1, r = fit(np.where(test, 0.0, gc))
             pred = s0[:, None] + s1[:, None] * r[None, :, None]
             err[m] += np.sum(np.where(test, gc, 0.0) ** 2 * (pred - g) ** 2)
-    s0, s1, r = fits[int(np.argmin(err))](gc)
-    # theta_d rows the cells barely determine follow their neighbours (fill_weak)
-    g2 = gc ** 2
-    w0, w1 = g2.sum(1), np.einsum("dpc,p->dc", g2, r ** 2)
+    best = int(np.argmin(err))
+    return fill_curves(Curves(*fits[best](gc), faded=best == 0), gc ** 2)
+
+
+def fill_curves(c: Curves, w: np.ndarray) -> Curves:
+    """The theta_d rows of 1D curves that their cells (weights w (n_d, n_p, 3)) barely
+    determine follow their neighbours (fill_weak)."""
+    n_d = len(c.a)
+    w0, w1 = w.sum(1), np.einsum("dpc,p->dc", w, c.r ** 2)
     if not np.any(w0 > 0):
-        return s0, s1, r
-    return (fill_weak(s0, w0, (n_d,), FILL_FULL_1D * _median_live(w0)),
-            fill_weak(s1, w1, (n_d,), FILL_FULL_1D * _median_live(w1)) if np.any(w1 > 0) else s1, r)
+        return c
+    return c._replace(a=fill_weak(c.a, w0, (n_d,), FILL_FULL_1D * _median_live(w0)),
+                      b=fill_weak(c.b, w1, (n_d,), FILL_FULL_1D * _median_live(w1))
+                      if np.any(w1 > 0) else c.b)
 
 
 def gray_leaves(terms):

@@ -52,6 +52,10 @@ Re-recorded for issue 15 (all cases, pinned kernels): the 2D maps' and 1D curves
 determined entries are push-pulled from their neighbours (levels.fill_weak), which moves
 g_d cells and theta_d rows with little weight (plain 5ebacf8c..., normals 3bbcd074...,
 auto2d ba257ebd... before).
+
+Re-recorded for issue 15 (plain and normals, the 1D trees): f_1 and the theta_d curves
+of each basis are refitted together on its table (backfit.py), so the 1D leaves move
+(plain 9298f6c6..., normals 7919b4e5... before). auto2d, a 2D tree, is unchanged.
 """
 
 import os
@@ -73,9 +77,9 @@ KERNELS = {"OPENBLAS_CORETYPE": "Haswell",
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "9298f6c6ffa809178ebee7f2f5ed020d83a44e6737a6367f73d5265193fa0048"),
+              "045c51484c57ebb75ec23c8339079b2a7a25ac73c15545eae1553a55b8e9655a"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "7919b4e5241aa09ebd3cbade596d0814fd81a25111d315a462f8bcb37ad596a7"),
+                "8f742d2d72d420025e1b7272d1bf7f783f5931e3b86cc29bf857ad0ecf69e0f0"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "29667e2823b539ea3d99ee0a3b040f3af7a212125728ba11d83c57080f6103ab"),
 }

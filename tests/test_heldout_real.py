@@ -32,9 +32,10 @@ def test_ball_heldout(tmp_path):
     assert (doc["n_train"], doc["n_heldout"]) == (80, 16)
     tree, lam = doc["models"]["tree"], doc["models"]["lambert"]
     assert len(tree["images"]) == 16
-    # Measured: tree 0.093 (K=1 by --terms auto; 0.106 before the bases pooled every
-    # texel's samples, pooled.splat_stats), Lambert 0.118; the bounds leave room for BLAS
-    # and thread-count differences, and fail if the tree falls behind Lambert.
+    # Measured: tree 0.0895 (K=1 by --terms auto; 0.093 before the 1D factors were
+    # refitted on the table, backfit.py; 0.106 before the bases pooled every texel's
+    # samples, pooled.splat_stats), Lambert 0.118; the bounds leave room for BLAS and
+    # thread-count differences, and fail if the tree falls behind Lambert.
     assert tree["relative"] < 0.10 and lam["relative"] < 0.13, (tree["relative"], lam["relative"])
     assert tree["relative"] < lam["relative"]
     assert 0 < tree["bright_share"] < 1

@@ -7,18 +7,21 @@ samples, seed 0, K = 3, level 1d. The thresholds sit above what that run measure
 (`python tools/roundtrip.py --json F`, bpy 5.0.1), with margin:
 
     figure                                         measured   gate
-    1d node tree vs original, relative RMS         0.545      < 0.75
-    1d node tree, median over shots of rel. RMS    0.157      < 0.25
-    tabular (numpy relight), median over shots     0.056      < 0.12
-    1d relative RMS below the tabular level's      0.545 < 0.866
+    1d node tree vs original, relative RMS         0.052      < 0.1
+    1d node tree, median over shots of rel. RMS    0.064      < 0.12
+    1d node tree, worst shot                       0.335      < 0.5
+    tabular (numpy relight), relative RMS          0.119      < 0.2
+    tabular (numpy relight), median over shots     0.052      < 0.1
+    1d relative RMS below the tabular level's      0.052 < 0.119
     node-tree render vs numpy relight, relative    0.0002     < 0.02
     per-texel Lambert fit (context): relative      0.806      1d below it
                                      median        2.29       1d median < 1/5 of it
     separation, mean matched correlation           0.998      > 0.98  (each > 0.97)
 
-The overall RMS is dominated by the few held-out shots near the mirror direction
-(per-shot relative RMS up to ~1.7): 288 directions sample the glaze's and the brass's
-highlights sparsely; that is why the median over shots is gated as well.
+The overall RMS is dominated by the few held-out shots near the mirror direction: 288
+directions sample the glaze's and the brass's highlights sparsely (per shot up to 1.7 for
+the 1D curves before backfit.py, 0.335 now); that is why the median over shots and the
+worst shot are gated as well.
 """
 
 import json
@@ -107,15 +110,18 @@ def test_heldout_error_bounds(result):
     lv = fig["levels"]
     print(json.dumps({k: {x: v[x] for x in ("rms", "relative", "median_shot_relative")}
                       for k, v in lv.items()}, indent=1))
-    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.163
-    # (median 0.074). With the old default mu = 10 they were 0.866 and 0.545: the shrunken
-    # weights let the brass highlight leak into the other bases (options.py, mu).
+    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.052
+    # (median 0.064, worst shot 0.335); 1D 0.163 (median 0.074) before the 1D factors were
+    # refitted together on the table (backfit.py). With the old default mu = 10 tabular and
+    # 1D were 0.866 and 0.545: the shrunken weights let the brass highlight leak into the
+    # other bases (options.py, mu).
     assert lv["tabular"]["relative"] < 0.2
-    assert lv["1d"]["relative"] < 0.25
-    assert lv["1d"]["median_shot_relative"] < 0.15
+    assert lv["1d"]["relative"] < 0.1
+    assert lv["1d"]["median_shot_relative"] < 0.12
+    assert max(lv["1d"]["per_shot_relative"]) < 0.5          # issue 15's "no shot above 0.5"
     assert lv["tabular"]["median_shot_relative"] < 0.1
-    # the 1D curves cost at most half again the tabular level's error
-    assert lv["1d"]["relative"] < 1.5 * lv["tabular"]["relative"]
+    # the 1D curves, refitted on the table, predict better than the table itself
+    assert lv["1d"]["relative"] < lv["tabular"]["relative"]
     # The tree beats a per-texel Lambertian fit to the same training shots.
     lam = fig["lambert_baseline"]
     assert lv["1d"]["relative"] < lam["relative"]
@@ -129,7 +135,7 @@ def test_the_tree_predicts_better_than_half_the_interpolation_oracle(result):
     """Issue 15's yardstick on this capture: interpolation of the true BRDF values at the
     training directions, mixed by the true masks (ist_addon.oracle, unmixed from the
     gantry's photographs), scored beside the 1D tree on the same held-out references and
-    pixels (heldout.score). Measured: tree 0.163, oracle 0.621."""
+    pixels (heldout.score). Measured: tree 0.052 (0.163 before backfit.py), oracle 0.621."""
     from ist_addon.capture import load_capture
     from ist_addon.geometry import texel_positions
     from ist_addon.heldout import score
