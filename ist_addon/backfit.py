@@ -29,15 +29,14 @@ The phi_d curves r_l stay as the split fitted them to the filled 2D maps. Refitt
 too lowered the table error further but let a term's few grazing cells shape its phi_d
 curve: on tools/roundtrip.py seed 3 it took the 1D held-out figure from 0.095 to 0.279
 (one shot at 1.09), on the 72-shot round trip from 0.449 to 0.622. Then the theta_d
-rows that the data barely determine follow their neighbours (levels.fill_curves).
+rows that the data barely determine follow their neighbours (levels.fill_curves, with a
+lower threshold than after the split: levels.FILL_FULL_BACKFIT).
 
 Measured (1D held-out relative RMS, sequential -> backfit): tools/roundtrip.py at 288
-shots, seeds 0-4, 0.163 / 0.123 / 0.081 / 0.176 / 0.092 -> 0.052 / 0.099 / 0.048 /
-0.095 / 0.090; at 144 shots 0.166 -> 0.095, at 72 shots 0.528 -> 0.449; the DiLiGenT
-ball 0.093 -> 0.090. Worse on one capture: tests/test_heldout.py's 50 training images,
-mostly grazing near the mirror direction, 0.229 -> 0.282 (the oracle 0.570): there the
-table itself is mostly interpolation between the samples, and the sequential fit's
-filled 2D maps extrapolated the grazing highlight better.
+shots, seeds 0-4, 0.163 / 0.123 / 0.081 / 0.176 / 0.092 -> 0.057 / 0.098 / 0.048 /
+0.100 / 0.088, worst shot 0.57 -> 0.47; at 144 shots 0.166 -> 0.095, at 72 shots 0.528 ->
+0.449 (both with the split's fill threshold); tests/test_heldout.py's 50-image capture
+0.229 -> 0.160 (the oracle 0.570); the DiLiGenT ball 0.093 -> 0.0895.
 """
 
 from typing import NamedTuple

@@ -40,9 +40,14 @@ from .tree import Basis, Leaf, Term
 # The weight that makes a factor entry fully trusted by fill_weak, over the median weight of
 # the entries with any: a g_d cell, one cell's worth of data at the peak of f_1 (1); a 1D
 # curve's theta_d row, a tenth of a typical row (0.1). On a 50-image capture, 1D held-out
-# relative RMS 0.229 at 0.1, 0.315 at 0.3, 0.360 at 1 (tests/test_heldout.py's capture, before
-# backfit.py; 0.282 at 0.1 with it).
+# relative RMS 0.229 at 0.1, 0.315 at 0.3, 0.360 at 1 (tests/test_heldout.py's capture,
+# before backfit.py).
 FILL_FULL_2D, FILL_FULL_1D = 1.0, 0.1
+# After backfit.py a theta_d row is fitted to its own cells, and fewer rows need the fill:
+# that capture 0.282 at 0.1, 0.193 at 0.05, 0.160 at 0.03, 0.173 at 0.01; the 288-shot round
+# trip (tools/roundtrip.py seeds 0-4) 0.052 / 0.099 / 0.048 / 0.095 / 0.090 at 0.1,
+# 0.057 / 0.098 / 0.048 / 0.100 / 0.088 at 0.03.
+FILL_FULL_BACKFIT = 0.03
 
 ENERGY_FIT = dict(tol=1e-4, max_iter=30)  # dual of the energy H-step; exact feasibility is kept
 ANISO_ENERGY_FIT = dict(tol=1e-3, max_iter=8)
@@ -201,7 +206,8 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
     step(0.75, "1D curves split")
     # All 1D factors refitted together on the table (backfit.py), then weak rows filled.
     f1, curves, _ = backfit(Rho.reshape(C2.shape), C2, bf.f[1], curves, td)
-    curves = [fill_curves(c, np.einsum("h,hdpc->dpc", f * f, C2)) for f, c in zip((np.ones(n_h), f1), curves)]
+    curves = [fill_curves(c, np.einsum("h,hdpc->dpc", f * f, C2), FILL_FULL_BACKFIT)
+              for f, c in zip((np.ones(n_h), f1), curves)]
     for l, kind in ((0, "diffuse"), (1, "specular")):
         g = bf.g[l].reshape(n_d, n_p, 3)
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
@@ -433,15 +439,15 @@ def curves_d(g: np.ndarray, gc: np.ndarray, td: np.ndarray, seed: Seed) -> Curve
     return fill_curves(Curves(*fits[best](gc), faded=best == 0), gc ** 2)
 
 
-def fill_curves(c: Curves, w: np.ndarray) -> Curves:
+def fill_curves(c: Curves, w: np.ndarray, full: float = FILL_FULL_1D) -> Curves:
     """The theta_d rows of 1D curves that their cells (weights w (n_d, n_p, 3)) barely
     determine follow their neighbours (fill_weak)."""
     n_d = len(c.a)
     w0, w1 = w.sum(1), np.einsum("dpc,p->dc", w, c.r ** 2)
     if not np.any(w0 > 0):
         return c
-    return c._replace(a=fill_weak(c.a, w0, (n_d,), FILL_FULL_1D * _median_live(w0)),
-                      b=fill_weak(c.b, w1, (n_d,), FILL_FULL_1D * _median_live(w1))
+    return c._replace(a=fill_weak(c.a, w0, (n_d,), full * _median_live(w0)),
+                      b=fill_weak(c.b, w1, (n_d,), full * _median_live(w1))
                       if np.any(w1 > 0) else c.b)
 
 

@@ -77,9 +77,9 @@ KERNELS = {"OPENBLAS_CORETYPE": "Haswell",
 CASES = {
     # name: (synth flags, decompose flags, sha256 of the tree)
     "plain": ([], ["--terms", "3"],
-              "045c51484c57ebb75ec23c8339079b2a7a25ac73c15545eae1553a55b8e9655a"),
+              "ae580e9a7a76f2264133ab70ba32174bf50a87a692b048ad1b760a3550919d94"),
     "normals": (["--normals"], ["--terms", "3", "--normals", "on", "--normal-iterations", "1"],
-                "8f742d2d72d420025e1b7272d1bf7f783f5931e3b86cc29bf857ad0ecf69e0f0"),
+                "4d9464b0adc89f061685ab8a9601e9374d9efeee0adf2f45db5ea8233e79b5c5"),
     "auto2d": ([], ["--levels", "2d", "--max-terms", "3"],
                "29667e2823b539ea3d99ee0a3b040f3af7a212125728ba11d83c57080f6103ab"),
 }

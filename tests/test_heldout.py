@@ -63,8 +63,7 @@ def test_the_1d_tree_predicts_better_than_half_the_oracle(run):
     """Issue 15's goal on this sparse capture (50 training images): the 1D tree (the
     default level) at most half the interpolation oracle, overall. Before the weakly seen
     factor entries were filled (levels.fill_weak) it was 2.7 against the oracle's 0.57;
-    then 0.229, and 0.282 since the 1D factors are refitted on the table (backfit.py: on
-    these 50 mostly grazing directions the table is mostly interpolation)."""
+    then 0.229, and 0.160 since the 1D factors are refitted on the table (backfit.py)."""
     _, doc = run
     tree, oracle = doc["models"]["tree"]["relative"], doc["models"]["oracle"]["relative"]
     print(f"\n[heldout] 1d tree {tree:.3f}, oracle {oracle:.3f}")

@@ -7,12 +7,12 @@ samples, seed 0, K = 3, level 1d. The thresholds sit above what that run measure
 (`python tools/roundtrip.py --json F`, bpy 5.0.1), with margin:
 
     figure                                         measured   gate
-    1d node tree vs original, relative RMS         0.052      < 0.1
+    1d node tree vs original, relative RMS         0.057      < 0.1
     1d node tree, median over shots of rel. RMS    0.064      < 0.12
-    1d node tree, worst shot                       0.335      < 0.5
+    1d node tree, worst shot                       0.469      < 0.5
     tabular (numpy relight), relative RMS          0.119      < 0.2
     tabular (numpy relight), median over shots     0.052      < 0.1
-    1d relative RMS below the tabular level's      0.052 < 0.119
+    1d relative RMS below the tabular level's      0.057 < 0.119
     node-tree render vs numpy relight, relative    0.0002     < 0.02
     per-texel Lambert fit (context): relative      0.806      1d below it
                                      median        2.29       1d median < 1/5 of it
@@ -20,7 +20,7 @@ samples, seed 0, K = 3, level 1d. The thresholds sit above what that run measure
 
 The overall RMS is dominated by the few held-out shots near the mirror direction: 288
 directions sample the glaze's and the brass's highlights sparsely (per shot up to 1.7 for
-the 1D curves before backfit.py, 0.335 now); that is why the median over shots and the
+the 1D curves before backfit.py, 0.47 now); that is why the median over shots and the
 worst shot are gated as well.
 """
 
@@ -110,8 +110,8 @@ def test_heldout_error_bounds(result):
     lv = fig["levels"]
     print(json.dumps({k: {x: v[x] for x in ("rms", "relative", "median_shot_relative")}
                       for k, v in lv.items()}, indent=1))
-    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.052
-    # (median 0.064, worst shot 0.335); 1D 0.163 (median 0.074) before the 1D factors were
+    # Measured (24x24, 288 shots, seed 0): tabular 0.119 (median shot 0.051), 1D 0.057
+    # (median 0.064, worst shot 0.469); 1D 0.163 (median 0.074) before the 1D factors were
     # refitted together on the table (backfit.py). With the old default mu = 10 tabular and
     # 1D were 0.866 and 0.545: the shrunken weights let the brass highlight leak into the
     # other bases (options.py, mu).
@@ -135,7 +135,7 @@ def test_the_tree_predicts_better_than_half_the_interpolation_oracle(result):
     """Issue 15's yardstick on this capture: interpolation of the true BRDF values at the
     training directions, mixed by the true masks (ist_addon.oracle, unmixed from the
     gantry's photographs), scored beside the 1D tree on the same held-out references and
-    pixels (heldout.score). Measured: tree 0.052 (0.163 before backfit.py), oracle 0.621."""
+    pixels (heldout.score). Measured: tree 0.057 (0.163 before backfit.py), oracle 0.621."""
     from ist_addon.capture import load_capture
     from ist_addon.geometry import texel_positions
     from ist_addon.heldout import score
