@@ -46,7 +46,7 @@ from scipy.optimize import isotonic_regression
 
 from .factor import nnqp
 
-BACKFIT = dict(tol=1e-5, max_iter=100)
+BACKFIT = dict(tol=1e-5, max_iter=100)   # stop: relative fall of the objective below tol
 
 
 class Curves(NamedTuple):
@@ -113,8 +113,8 @@ def objective(t: Table, f1, terms) -> float:
 
 
 def _unfade(c: Curves, cos2, sin2) -> Curves:
-    """A faded term with r unscaled, so that b = a tan^2 theta_d on every row: the
-    (a, b) step keeps that ratio, the r step scales r itself."""
+    """A faded term with r unscaled, so that b = a tan^2 theta_d on every row and the
+    (a, b) step can keep that ratio with one unknown s per row."""
     if not c.faded:
         return c
     num, den = float(np.sum(c.b * cos2[:, None])), float(np.sum(c.a * sin2[:, None]))
