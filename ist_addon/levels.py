@@ -180,9 +180,10 @@ def radiance_weight(grid: Grid) -> np.ndarray:
 
 def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOptions,
                step: Optional[Callable[[float, str], None]] = None) -> tuple:
-    """One basis: (2D terms, 1D terms, the BRDF factorization) from its table (Section 4.3.2).
-    The anisotropic grid stops at the 2D level: (2D terms, None, None).
-    step(fraction of this basis, message) after the 2D fit and after each term's curves."""
+    """One basis: (2D terms, 1D terms, the 2D factorization) from its table (Section 4.3.2).
+    The 1D terms are split from the 2D maps (curves_d), then refitted on the table
+    (backfit.py). The anisotropic grid stops at the 2D level: (2D terms, None, None).
+    step(fraction of this basis, message) after the 2D fit, the split and the refit."""
     step = step or (lambda fraction, message: None)
     if grid.kind == "anisotropic":
         return aniso_terms(rho, conf, grid), None, None
