@@ -45,6 +45,7 @@ import numpy as np
 from scipy.optimize import isotonic_regression
 
 from .factor import nnqp
+from .factor.nnqp import ridge
 
 BACKFIT = dict(tol=1e-5, max_iter=100)   # stop: relative fall of the objective below tol
 
@@ -87,11 +88,9 @@ def _sum(key, v, n):
 def _nnls_rows(G, B):
     """min 1/2 x^T G x - b^T x, x >= 0, per row: the plain solve where it is already >= 0
     (then it is the optimum), nnqp's exact enumeration where it is not."""
-    # A ridge relative to each row's scale: a faded term's all-0 column gets 0, and two
-    # columns that coincide (a flat r_l) split their share.
-    k = G.shape[-1]
-    scale = np.trace(G, axis1=-2, axis2=-1) / k
-    G = G + (1e-12 * scale + 1e-300)[..., None, None] * np.eye(k)
+    # nnqp's relative ridge: a faded term's all-0 column gets 0, and two columns that
+    # coincide (a flat r_l) split their share.
+    G = ridge(G)
     X = np.linalg.solve(G, B[..., None])[..., 0]
     bad = ~np.all(X >= 0, axis=-1) | ~np.all(np.isfinite(X), axis=-1)
     if np.any(bad):

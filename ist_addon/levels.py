@@ -214,7 +214,7 @@ def brdf_terms(rho: np.ndarray, conf: np.ndarray, grid: Grid, opts: DecomposeOpt
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), bf.f[l][:, None], role="s_theta_h")]
         terms2.append(Term(half + [Leaf(("theta_d", "phi_d"), (td, pd), g, role="g_d")], kind))
         half = [] if kind == "diffuse" else [Leaf(("theta_h",), (th,), f1[:, None], role="s_theta_h")]
-        s0, s, r = curves[l][:3]
+        s0, s, r = curves[l].a, curves[l].b, curves[l].r
         space = "linear"
         if opts.curves == "hsv":
             s0, s, space = rgb_to_hsv(s0), rgb_to_hsv(s), "hsv"

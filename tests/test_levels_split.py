@@ -81,8 +81,9 @@ def test_fade_recovers_a_fading_g_and_its_start_is_never_better():
 def test_curves_choose_the_free_split_on_dense_data_and_the_fade_on_sparse_noisy_data():
     g, s0, s1, r = _g()                       # a free split, no fade: dense, exact data
     td = (np.arange(30) + 0.5) / 30 * np.pi / 2
-    got = _model(*curves_d(g, np.ones_like(g), td, seed=0)[:3])
-    assert _err(g, np.ones_like(g), got) < 1e-3
+    dense = curves_d(g, np.ones_like(g), td, seed=0)
+    got = _model(*dense[:3])
+    assert _err(g, np.ones_like(g), got) < 1e-3 and not dense.faded
     # a fading g seen through few, noisy cells: the free split's two curves per theta_d
     # follow the noise; the cross-validated choice keeps the fade, closer to the truth
     g, td = _fade_g()
@@ -90,7 +91,9 @@ def test_curves_choose_the_free_split_on_dense_data_and_the_fade_on_sparse_noisy
     gn = g * (1 + 0.1 * rng.standard_normal(g.shape))
     gc = np.where(rng.random(g.shape[:2])[..., None] < 0.3, 1.0, 0.0) * np.ones_like(g)
     ones = np.ones_like(g)
-    chosen = _err(g, ones, _model(*curves_d(gn, gc, td, seed=0)[:3]))
+    sparse = curves_d(gn, gc, td, seed=0)
+    assert sparse.faded
+    chosen = _err(g, ones, _model(*sparse[:3]))
     free = _err(g, ones, _model(*split_d(gn, gc, seed=0)))
     fade = _err(g, ones, _model(*fade_d(gn, gc, td, seed=0)))
     print(f"\n[curves_d] sparse noisy fade: against the truth, chosen {chosen:.3f}, "

@@ -137,7 +137,7 @@ def spd_solve(A, b):
     return x
 
 
-def _ridge(Gr):
+def ridge(Gr):
     """A relative ridge (1e-12 of the mean diagonal) so per-row G are strictly positive definite."""
     tr = np.einsum("nii->n", Gr) / Gr.shape[1]
     return Gr + (1e-12 * tr + _TINY)[:, None, None] * np.eye(Gr.shape[1])
@@ -146,7 +146,7 @@ def _ridge(Gr):
 def _enum_rows(Gr, B):
     """Exact NNQP with per-row G (n, k, k) by enumerating free sets. Returns X, f."""
     n, k = B.shape
-    Gr = _ridge(Gr)
+    Gr = ridge(Gr)
     X = np.zeros((n, k))
     f = np.zeros(n)
     for S in _subsets(k):
@@ -165,7 +165,7 @@ def _enum_rows(Gr, B):
 def _bpp(Gr, B, max_iter=None):
     """Batched block principal pivoting (Kim and Park 2011) for per-row G (n, k, k)."""
     n, k = B.shape
-    Gr = _ridge(Gr)
+    Gr = ridge(Gr)
     scale = np.abs(B).max(1, keepdims=True) + _TINY
     tol = 1e-12 * scale
     Fset = np.zeros((n, k), bool)
